@@ -1,0 +1,115 @@
+cmake_minimum_required(VERSION 3.22)
+project(flare LANGUAGES C CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE RelWithDebInfo)
+endif()
+set(CMAKE_CXX_FLAGS_RELWITHDEBINFO "-O2 -g1")
+set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
+
+find_program(CCACHE_PROGRAM ccache)
+if(CCACHE_PROGRAM)
+  set(CMAKE_CXX_COMPILER_LAUNCHER ${CCACHE_PROGRAM})
+  set(CMAKE_C_COMPILER_LAUNCHER ${CCACHE_PROGRAM})
+endif()
+
+find_package(Threads REQUIRED)
+find_package(absl REQUIRED)
+find_package(Eigen3 REQUIRED NO_MODULE)
+find_package(mujoco REQUIRED)
+find_package(nlohmann_json REQUIRED)
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(OSMESA REQUIRED IMPORTED_TARGET osmesa)
+pkg_check_modules(HDF5 REQUIRED IMPORTED_TARGET hdf5-serial)
+pkg_check_modules(PROTOBUF REQUIRED IMPORTED_TARGET protobuf)
+find_package(Protobuf REQUIRED)  # defines protobuf::libprotobuf, which gRPC's targets link to
+find_package(gRPC REQUIRED)
+find_package(prometheus-cpp REQUIRED)
+find_package(OpenCV REQUIRED COMPONENTS core imgproc videoio imgcodecs)
+find_package(GTest REQUIRED)
+
+add_compile_definitions(FLARE_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+include_directories(${CMAKE_SOURCE_DIR} ${CMAKE_BINARY_DIR}/gen)
+
+# ---- proto: generated C++ for the wire contract --------------------------------------------
+set(FLARE_PROTOS common sim policy arbiter orchestrator)
+set(PROTO_SRCS "")
+foreach(p ${FLARE_PROTOS})
+  set(src ${CMAKE_SOURCE_DIR}/proto/flare/v1/${p}.proto)
+  set(out ${CMAKE_BINARY_DIR}/gen/flare/v1)
+  add_custom_command(
+    OUTPUT ${out}/${p}.pb.cc ${out}/${p}.pb.h ${out}/${p}.grpc.pb.cc ${out}/${p}.grpc.pb.h
+    COMMAND ${CMAKE_COMMAND} -E make_directory ${CMAKE_BINARY_DIR}/gen
+    COMMAND protoc -I ${CMAKE_SOURCE_DIR}/proto --cpp_out=${CMAKE_BINARY_DIR}/gen
+            --grpc_out=${CMAKE_BINARY_DIR}/gen --plugin=protoc-gen-grpc=/usr/bin/grpc_cpp_plugin ${src}
+    DEPENDS ${src})
+  list(APPEND PROTO_SRCS ${out}/${p}.pb.cc ${out}/${p}.grpc.pb.cc)
+endforeach()
+add_library(flare_proto STATIC ${PROTO_SRCS})
+target_link_libraries(flare_proto PUBLIC gRPC::grpc++ PkgConfig::PROTOBUF)
+
+# ---- core libraries (no gRPC) ------------------------------------------------------------
+add_library(flare_common STATIC core/common/pose.cc core/common/stats.cc)
+target_link_libraries(flare_common PUBLIC Eigen3::Eigen absl::status absl::statusor absl::strings)
+
+add_library(flare_sim STATIC
+  core/sim/task_spec.cc
+  core/sim/model_builder.cc
+  core/sim/osc.cc
+  core/sim/task_logic.cc
+  core/sim/renderer.cc
+  core/sim/env.cc
+  core/sim/expert.cc)
+target_link_libraries(flare_sim PUBLIC flare_common mujoco::mujoco PkgConfig::OSMESA nlohmann_json::nlohmann_json
+  absl::str_format absl::random_random)
+
+add_library(flare_data STATIC
+  core/data/hdf5_writer.cc
+  core/data/video_writer.cc)
+target_link_libraries(flare_data PUBLIC flare_sim PkgConfig::HDF5 ${OpenCV_LIBS} nlohmann_json::nlohmann_json)
+
+# ---- services (thin gRPC front ends) -------------------------------------------------------
+add_library(flare_metrics STATIC services/common/metrics.cc)
+target_link_libraries(flare_metrics PUBLIC prometheus-cpp::pull prometheus-cpp::core absl::status)
+
+add_library(flare_sim_service STATIC services/sim/sim_service.cc services/common/status_map.cc)
+target_link_libraries(flare_sim_service PUBLIC flare_sim flare_proto flare_metrics gRPC::grpc++_reflection)
+
+add_executable(flare-sim services/sim/main.cc)
+target_link_libraries(flare-sim PRIVATE flare_sim_service absl::flags absl::flags_parse)
+
+# ---- CLI ---------------------------------------------------------------------------------
+if(EXISTS ${CMAKE_SOURCE_DIR}/cli/bench_grpc.cc) # DEVTEMP
+add_executable(flare cli/main.cc cli/demos.cc cli/bench.cc cli/bench_grpc.cc)
+target_link_libraries(flare PRIVATE flare_sim flare_data flare_sim_service)
+endif() # DEVTEMP
+add_executable(tune /tmp/tune/tune.cc) # DEVTEMP
+target_link_libraries(tune PRIVATE flare_sim) # DEVTEMP
+
+# ---- tests -------------------------------------------------------------------------------
+enable_testing()
+include(GoogleTest)
+function(flare_test name)
+  if(NOT EXISTS ${CMAKE_SOURCE_DIR}/tests/${name}.cc)  # DEVTEMP
+    return()
+  endif()
+  add_executable(${name} tests/${name}.cc)
+  target_link_libraries(${name} PRIVATE ${ARGN} GTest::gtest_main GTest::gmock)
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 900)
+endfunction()
+flare_test(pose_test flare_common)
+flare_test(task_spec_test flare_sim)
+flare_test(env_test flare_sim)
+flare_test(expert_test flare_sim)
+flare_test(dataset_test flare_data)
+# Writes a synthetic 2-demo dataset for dataset_h5py_test (found through FLARE_BIN).
+add_executable(flare_write_sample_dataset tests/tools/write_sample_dataset.cc)
+target_link_libraries(flare_write_sample_dataset PRIVATE flare_data)
+flare_test(sim_service_test flare_sim_service)
+add_test(NAME dataset_h5py_test
+  COMMAND /usr/bin/python3 -m pytest -q ${CMAKE_SOURCE_DIR}/tests/python/test_dataset_h5py.py
+  WORKING_DIRECTORY ${CMAKE_BINARY_DIR})
+set_tests_properties(dataset_h5py_test PROPERTIES ENVIRONMENT "FLARE_BIN=${CMAKE_BINARY_DIR}/bin")

@@ -1,0 +1,44 @@
+// Subcommands of the `flare` CLI. Each takes the arguments after its name and returns an exit code.
+#pragma once
+
+#include <map>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+
+namespace flare::cli {
+
+// Minimal --key value / --flag parser: every argument must be a known option.
+struct Args {
+  std::map<std::string, std::string> values;
+  bool Has(const std::string& k) const { return values.count(k) > 0; }
+  std::string Get(const std::string& k, const std::string& def = "") const {
+    auto it = values.find(k);
+    return it == values.end() ? def : it->second;
+  }
+  absl::StatusOr<int> GetInt(const std::string& k, int def) const;
+  absl::StatusOr<double> GetDouble(const std::string& k, double def) const;
+};
+absl::StatusOr<Args> ParseArgs(const std::vector<std::string>& argv, const std::vector<std::string>& with_value,
+                               const std::vector<std::string>& flags);
+
+int RunTasks(const std::vector<std::string>& argv);
+int RunDemos(const std::vector<std::string>& argv);
+int RunBench(const std::vector<std::string>& argv);
+
+// A one-line progress bar with rate and ETA on stderr.
+class Progress {
+ public:
+  Progress(std::string label, int total);
+  void Update(int done, const std::string& extra = "");
+  void Finish();
+
+ private:
+  std::string label_;
+  int total_;
+  double start_s_;
+  double last_print_s_ = -1;
+};
+
+}  // namespace flare::cli

@@ -1,0 +1,292 @@
+// flare tasks / flare demos: list the tasks, record scripted demonstrations.
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <mutex>
+#include <thread>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "absl/strings/str_split.h"
+#include "cli/cli.h"
+#include "core/common/stats.h"
+#include "core/data/episode.h"
+#include "core/data/hdf5_writer.h"
+#include "core/data/video_writer.h"
+#include "core/sim/env.h"
+#include "core/sim/expert.h"
+
+namespace flare::cli {
+namespace {
+
+double NowS() {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
+}
+
+// robomimic-style environment names, e.g. "Coffee_D0".
+std::string EnvName(const std::string& task_id) {
+  std::string out;
+  bool up = true;
+  for (char c : task_id) {
+    if (c == '_') {
+      up = true;
+      continue;
+    }
+    out += up ? static_cast<char>(std::toupper(c)) : c;
+    up = false;
+  }
+  if (out.size() >= 2 && (out.substr(out.size() - 2) == "D0" || out.substr(out.size() - 2) == "D1")) {
+    out.insert(out.size() - 2, "_");
+  }
+  return out;
+}
+
+// Records one expert episode into `rec`; returns whether it succeeded.
+absl::StatusOr<bool> RecordEpisode(sim::Env& env, uint64_t seed, bool images, data::EpisodeRecord* rec,
+                                   const std::string& video_path) {
+  if (auto s = env.Reset(seed); !s.ok()) return s;
+  auto expert = sim::ScriptedExpert::Create(env.spec(), seed);
+  if (!expert.ok()) return expert.status();
+  *rec = data::EpisodeRecord{};
+  rec->model_xml = env.model_xml();
+  std::unique_ptr<data::VideoWriter> video;
+  auto add_datagen = [&](const sim::Observation&) {
+    rec->states.push_back(env.GetFlatState());
+    rec->eef_pose_W.push_back(env.EefPose_W());
+    for (const auto& name : env.ObjectNames()) rec->object_poses_W[name].push_back(env.ObjectPose_W(name));
+    for (const auto& [sig, v] : env.SubtaskSignals()) rec->subtask_term_signals[sig].push_back(v);
+  };
+  bool success = false;
+  for (int t = 0; t < env.spec().horizon_steps; ++t) {
+    sim::Observation obs = env.Observe(images || !video_path.empty());
+    if (!video_path.empty()) {
+      auto tile = data::TileSideBySide(obs.images.at("agentview_image"), obs.images.at("robot0_eye_in_hand_image"));
+      if (!tile.ok()) return tile.status();
+      if (!video) {
+        auto v = data::VideoWriter::Create(video_path, tile->width_px, tile->height_px, 20.0);
+        if (!v.ok()) return v.status();
+        video = std::move(*v);
+      }
+      if (auto s = video->AddFrame(*tile, {env.spec().id, absl::StrCat("step ", t), expert.value()->PhaseName()});
+          !s.ok())
+        return s;
+    }
+    if (!images) obs.images.clear();
+    add_datagen(obs);
+    rec->observations.push_back(std::move(obs));
+    const sim::Action a = (*expert)->Act(env);
+    auto r = env.Step(a);
+    if (!r.ok()) return r.status();
+    rec->actions.push_back(a);
+    rec->target_pose_W.push_back(r->target_pose_W);
+    rec->gripper_action.push_back(a[6]);
+    rec->rewards.push_back(r->reward);
+    rec->dones.push_back(r->success ? 1 : 0);
+    rec->segment_kind.push_back(static_cast<int>(data::SegmentKind::kTask));
+    rec->train_mask.push_back(1);
+    if (r->success) {
+      success = true;
+      break;
+    }
+  }
+  sim::Observation last = env.Observe(images);
+  rec->observations.push_back(std::move(last));
+  if (!rec->dones.empty()) rec->dones.back() = 1;
+  rec->success = success;
+  if (video) {
+    if (auto s = video->Close(); !s.ok()) return s;
+  }
+  return success;
+}
+
+int Fail(const absl::Status& s) {
+  std::fprintf(stderr, "flare: %s\n", s.ToString().c_str());
+  return 1;
+}
+
+// `flare demos --all`: expert success table over every task, parallel over tasks and seeds.
+int RunAllTable(int n, uint64_t seed0, int workers) {
+  auto ids = sim::ListTaskIds(sim::DefaultTaskConfigDir());
+  if (!ids.ok()) return Fail(ids.status());
+  struct Row {
+    std::atomic<int> done{0}, ok{0}, steps{0};
+  };
+  std::vector<Row> rows(ids->size());
+  std::atomic<int> next{0}, total_done{0};
+  const int total = n * static_cast<int>(ids->size());
+  Progress progress("expert demos", total);
+  std::mutex mu;
+  std::string first_error;
+  auto work = [&]() {
+    std::map<std::string, std::unique_ptr<sim::Env>> envs;
+    for (int k; (k = next.fetch_add(1)) < total;) {
+      const size_t ti = k / n;
+      const int trial = k % n;
+      const std::string& id = (*ids)[ti];
+      if (!envs.count(id)) {
+        auto spec = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), id);
+        if (!spec.ok()) {
+          std::lock_guard<std::mutex> l(mu);
+          first_error = spec.status().ToString();
+          return;
+        }
+        auto env = sim::Env::Create(*spec);
+        if (!env.ok()) {
+          std::lock_guard<std::mutex> l(mu);
+          first_error = env.status().ToString();
+          return;
+        }
+        envs[id] = std::move(*env);
+      }
+      sim::Env& env = *envs[id];
+      const uint64_t seed = seed0 + trial;
+      bool success = false;
+      int steps = 0;
+      if (env.Reset(seed).ok()) {
+        auto expert = sim::ScriptedExpert::Create(env.spec(), seed);
+        auto ep = sim::RunExpertEpisode(env, **expert);
+        if (ep.ok()) {
+          success = ep->success;
+          steps = ep->steps;
+        }
+      }
+      rows[ti].done++;
+      rows[ti].ok += success;
+      rows[ti].steps += steps;
+      const int d = ++total_done;
+      std::lock_guard<std::mutex> l(mu);
+      progress.Update(d, id);
+    }
+  };
+  std::vector<std::thread> pool;
+  for (int w = 0; w < workers; ++w) pool.emplace_back(work);
+  for (auto& t : pool) t.join();
+  progress.Finish();
+  if (!first_error.empty()) {
+    std::fprintf(stderr, "flare: %s\n", first_error.c_str());
+    return 1;
+  }
+  std::printf("\nScripted expert success (seeds %llu..%llu, %d trials per task)\n\n",
+              static_cast<unsigned long long>(seed0), static_cast<unsigned long long>(seed0 + n - 1), n);
+  std::printf("| task | trials | successes | success rate | Wilson 95%% | mean steps |\n|---|---|---|---|---|---|\n");
+  int all_ok = 0, all_n = 0;
+  for (size_t i = 0; i < ids->size(); ++i) {
+    const int d = rows[i].done, ok = rows[i].ok;
+    const Interval ci = WilsonInterval(ok, d);
+    std::printf("| %s | %d | %d | %.1f%% | [%.1f, %.1f] | %.0f |\n", (*ids)[i].c_str(), d, ok, 100.0 * ok / std::max(1, d),
+                100 * ci.lo, 100 * ci.hi, static_cast<double>(rows[i].steps) / std::max(1, d));
+    all_ok += ok;
+    all_n += d;
+  }
+  std::printf("| **all** | %d | %d | %.1f%% | | |\n", all_n, all_ok, 100.0 * all_ok / std::max(1, all_n));
+  return 0;
+}
+
+}  // namespace
+
+Progress::Progress(std::string label, int total) : label_(std::move(label)), total_(total), start_s_(NowS()) {}
+
+void Progress::Update(int done, const std::string& extra) {
+  const double now = NowS();
+  if (done < total_ && now - last_print_s_ < 0.5) return;
+  last_print_s_ = now;
+  const double el = now - start_s_;
+  const double rate = el > 0 ? done / el : 0;
+  const double eta = rate > 0 ? (total_ - done) / rate : 0;
+  const int width = 30;
+  const int filled = total_ > 0 ? width * done / total_ : width;
+  std::string bar(filled, '#');
+  bar += std::string(width - filled, '.');
+  std::fprintf(stderr, "\r%s [%s] %d/%d  %.2f/s  elapsed %.0fs  ETA %.0fs  %s   ", label_.c_str(), bar.c_str(), done,
+               total_, rate, el, eta, extra.c_str());
+  std::fflush(stderr);
+}
+
+void Progress::Finish() { std::fprintf(stderr, "\n"); }
+
+int RunTasks(const std::vector<std::string>& argv) {
+  auto args = ParseArgs(argv, {"config_dir"}, {"verbose"});
+  if (!args.ok()) return Fail(args.status());
+  const std::string dir = args->Get("config_dir", sim::DefaultTaskConfigDir());
+  auto ids = sim::ListTaskIds(dir);
+  if (!ids.ok()) return Fail(ids.status());
+  for (const auto& id : *ids) {
+    if (args->Has("verbose")) {
+      auto spec = sim::LoadTaskSpec(dir, id);
+      if (!spec.ok()) return Fail(spec.status());
+      std::printf("%-26s %s\n", id.c_str(), spec->instruction.c_str());
+    } else {
+      std::printf("%s\n", id.c_str());
+    }
+  }
+  return 0;
+}
+
+int RunDemos(const std::vector<std::string>& argv) {
+  auto args = ParseArgs(argv, {"task", "n", "out", "video", "seed", "max_attempts", "workers"},
+                        {"images", "overwrite", "all"});
+  if (!args.ok()) return Fail(args.status());
+  auto n = args->GetInt("n", 10);
+  auto seed = args->GetInt("seed", 0);
+  auto workers = args->GetInt("workers", std::max(1u, std::thread::hardware_concurrency()));
+  if (!n.ok()) return Fail(n.status());
+  if (!seed.ok()) return Fail(seed.status());
+  if (!workers.ok()) return Fail(workers.status());
+  if (*n < 1) return Fail(absl::InvalidArgumentError(absl::StrCat("--n must be >= 1, got ", *n)));
+  if (args->Has("all")) return RunAllTable(*n, *seed, std::max(1, *workers));
+  if (!args->Has("task")) return Fail(absl::InvalidArgumentError("--task is required (see `flare tasks`)"));
+  auto spec = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), args->Get("task"));
+  if (!spec.ok()) return Fail(spec.status());
+  const bool images = args->Has("images");
+  sim::EnvOptions opts;
+  auto env = sim::Env::Create(*spec, opts);
+  if (!env.ok()) return Fail(env.status());
+  std::unique_ptr<data::DatasetWriter> writer;
+  if (args->Has("out")) {
+    data::DatasetWriterOptions wo;
+    wo.env_name = EnvName(spec->id);
+    wo.task_id = spec->id;
+    wo.env_kwargs_json = absl::StrCat("{\"task_id\": \"", spec->id, "\", \"control_freq\": 20, \"horizon\": ",
+                                      spec->horizon_steps, ", \"controller\": \"OSC_POSE\"}");
+    wo.overwrite = args->Has("overwrite");
+    wo.store_images = images;
+    auto w = data::DatasetWriter::Create(args->Get("out"), wo);
+    if (!w.ok()) return Fail(w.status());
+    writer = std::move(*w);
+  }
+  const std::string video_dir = args->Get("video");
+  if (!video_dir.empty()) std::filesystem::create_directories(video_dir);
+  auto max_attempts = args->GetInt("max_attempts", 3 * *n + 10);
+  if (!max_attempts.ok()) return Fail(max_attempts.status());
+  int successes = 0, attempts = 0;
+  Progress progress(absl::StrCat("demos ", spec->id), *n);
+  while (successes < *n && attempts < *max_attempts) {
+    data::EpisodeRecord rec;
+    const uint64_t ep_seed = static_cast<uint64_t>(*seed) + attempts;
+    const std::string video =
+        video_dir.empty() ? "" : absl::StrFormat("%s/%s_seed%llu.mp4", video_dir, spec->id, (unsigned long long)ep_seed);
+    auto ok = RecordEpisode(**env, ep_seed, images, &rec, video);
+    ++attempts;
+    if (!ok.ok()) return Fail(ok.status());
+    if (*ok) {
+      ++successes;
+      if (writer) {
+        if (auto s = writer->AppendDemo(rec); !s.ok()) return Fail(s);
+      }
+    }
+    progress.Update(successes, absl::StrFormat("attempts %d", attempts));
+  }
+  progress.Finish();
+  if (writer) {
+    if (auto s = writer->Finalize(); !s.ok()) return Fail(s);
+  }
+  const Interval ci = WilsonInterval(successes, attempts);
+  std::printf("task %s: %d successful demos in %d attempts, success rate %.1f%% (Wilson 95%% [%.1f, %.1f])%s%s\n",
+              spec->id.c_str(), successes, attempts, 100.0 * successes / std::max(1, attempts), 100 * ci.lo, 100 * ci.hi,
+              writer ? ", written to " : "", writer ? args->Get("out").c_str() : "");
+  return successes == *n ? 0 : 3;
+}
+
+}  // namespace flare::cli

@@ -1,0 +1,86 @@
+// One simulated FLARE task environment: a MuJoCo model of the Panda and the task's objects,
+// the OSC_POSE controller, observations, success checks, predicates, state and faults.
+// MuJoCo stays behind the pointer-to-implementation so this header is cheap to include.
+#pragma once
+
+#include <cstdint>
+#include <map>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "core/common/pose.h"
+#include "core/sim/task_spec.h"
+#include "core/sim/types.h"
+
+namespace flare::sim {
+
+struct EnvOptions {
+  int image_width_px = 84;
+  int image_height_px = 84;
+  bool render_images = false;  // include camera images in observations
+  // Replaces the generated MJCF (for tests of load errors); empty uses the task's model.
+  std::string model_xml_override;
+};
+
+class Env {
+ public:
+  // Builds the task's model and loads it; MuJoCo's own message on an MJCF that does not load.
+  static absl::StatusOr<std::unique_ptr<Env>> Create(const TaskSpec& spec, const EnvOptions& options = {});
+  ~Env();
+  Env(const Env&) = delete;
+  Env& operator=(const Env&) = delete;
+
+  // Samples a new initial scene for `seed` (joint noise, object placements) and settles it.
+  absl::Status Reset(uint64_t seed);
+  // One 20 Hz control step (25 physics steps). INVALID_ARGUMENT on NaN/inf or |a| > 1 + 1e-6.
+  absl::StatusOr<StepResult> Step(const Action& action);
+
+  Observation Observe(bool with_images) const;
+  absl::StatusOr<Image> Render(const std::string& camera, int width_px, int height_px) const;
+
+  // Full state for exact continuation: restoring it and replaying the same actions reproduces
+  // the trajectory bit for bit. Layout: [time, qpos, qvel, act, qacc_warmstart, ctrl, step].
+  std::vector<double> GetState() const;
+  absl::Status SetState(const std::vector<double>& state);
+  int StateSize() const;
+  // robomimic's flattened state [time, qpos, qvel].
+  std::vector<double> GetFlatState() const;
+  // Sets [time, qpos, qvel] (the rest is zeroed) and recomputes derived quantities.
+  absl::Status SetFlatState(const std::vector<double>& flat_state);
+
+  absl::Status InjectFault(const Fault& fault);
+
+  bool Success() const;
+  // Subtask termination signals (MimicGen's subtask_term_signals), 0/1.
+  std::map<std::string, int> SubtaskSignals() const;
+  // Out-of-distribution predicates per resettable object, e.g. "pod_toppled".
+  std::map<std::string, bool> OodPredicates() const;
+
+  // Privileged state used by experts, oracle and augmentation.
+  Pose EefPose_W() const;
+  Pose ObjectPose_W(const std::string& object) const;
+  std::vector<std::string> ObjectNames() const;
+  double GripperOpening_m() const;
+  bool IsGrasping(const std::string& object) const;
+  double LidAngle_rad() const;  // coffee only; 0 elsewhere
+
+  const TaskSpec& spec() const;
+  const std::string& model_xml() const;
+  int step_count() const;
+  double time_s() const;
+  int nq() const;
+  int nv() const;
+
+  // Time of a bare physics step, for the benchmark (no controller): runs n mj_step calls.
+  void StepPhysicsOnly(int n);
+
+ private:
+  struct Impl;
+  explicit Env(std::unique_ptr<Impl> impl);
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace flare::sim

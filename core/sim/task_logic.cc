@@ -1,0 +1,153 @@
+#include "core/sim/task_logic.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include "core/sim/model_builder.h"
+
+namespace flare::sim {
+namespace {
+
+constexpr double kDeg = M_PI / 180.0;
+
+double HorizontalDistance_m(const Eigen::Vector3d& a, const Eigen::Vector3d& b) {
+  return std::hypot(a.x() - b.x(), a.y() - b.y());
+}
+
+Eigen::Vector3d Transform(const Pose& X_WB, const double* p_B) {
+  return X_WB.p + X_WB.q * Eigen::Vector3d(p_B[0], p_B[1], p_B[2]);
+}
+
+bool OnTable(const Pose& X_WB) {
+  return X_WB.p.z() > kTableTop_m - 0.05 && std::abs(X_WB.p.x()) < 0.42 && std::abs(X_WB.p.y()) < 0.42;
+}
+
+bool StackSuccess(const SceneQuery& s) {
+  const Pose a = s.ObjectPose_W("cubeA");
+  return !s.IsGrasping("cubeA") && a.p.z() > kTableTop_m + 0.04 && s.InContact("cubeA", "cubeB");
+}
+
+bool CubeAOnB(const SceneQuery& s) {
+  return StackSuccess(s) && s.ObjectPose_W("cubeA").p.z() > s.ObjectPose_W("cubeB").p.z() + 0.03;
+}
+
+bool StackThreeSuccess(const SceneQuery& s) {
+  const Pose c = s.ObjectPose_W("cubeC");
+  return StackSuccess(s) && !s.IsGrasping("cubeC") && c.p.z() > kTableTop_m + 0.08 && s.InContact("cubeC", "cubeA");
+}
+
+bool ThreadingSuccess(const SceneQuery& s) {
+  const Eigen::Vector3d shaft = NeedleShaftCenter_W(s.ObjectPose_W("needle"));
+  const Eigen::Vector3d ring = TripodRingCenter_W(s.ObjectPose_W("tripod"));
+  return (shaft - ring).norm() < 0.012;
+}
+
+bool PieceOneInserted(const SceneQuery& s) {
+  const Pose base = s.ObjectPose_W("base"), p1 = s.ObjectPose_W("piece_1");
+  return HorizontalDistance_m(base.p, p1.p) < 0.02 && p1.p.z() < base.p.z() + 0.01;
+}
+
+bool ThreePieceSuccess(const SceneQuery& s) {
+  const Pose base = s.ObjectPose_W("base"), p1 = s.ObjectPose_W("piece_1"), p2 = s.ObjectPose_W("piece_2");
+  const bool p1_ok = HorizontalDistance_m(base.p, p1.p) < 0.02 && !s.IsGrasping("piece_1");
+  const bool p2_ok = HorizontalDistance_m(p1.p, p2.p) < 0.02 && std::abs(p2.p.z() - (base.p.z() + 0.08)) < 0.02 &&
+                     !s.IsGrasping("piece_2");
+  return p1_ok && p2_ok;
+}
+
+}  // namespace
+
+double TiltFromUp_rad(const Pose& X_WB) {
+  const Eigen::Vector3d z = X_WB.q * Eigen::Vector3d::UnitZ();
+  return std::acos(std::clamp(z.z(), -1.0, 1.0));
+}
+
+double BoxTiltFromFlat_rad(const Pose& X_WB) {
+  const Eigen::Matrix3d R = X_WB.R();
+  const double best = std::max({std::abs(R(2, 0)), std::abs(R(2, 1)), std::abs(R(2, 2))});
+  return std::acos(std::clamp(best, -1.0, 1.0));
+}
+
+Eigen::Vector3d CoffeeHolderCenter_W(const Pose& X_W_machine) { return Transform(X_W_machine, kCoffeeHolderCenter_m); }
+Eigen::Vector3d TripodRingCenter_W(const Pose& X_W_tripod) { return Transform(X_W_tripod, kTripodRingCenter_m); }
+Eigen::Vector3d NeedleShaftCenter_W(const Pose& X_W_needle) { return Transform(X_W_needle, kNeedleShaftCenter_m); }
+
+bool CoffeePodSeated(const SceneQuery& s) {
+  const Pose machine = s.ObjectPose_W("coffee_machine"), pod = s.ObjectPose_W("coffee_pod");
+  const Eigen::Vector3d holder = CoffeeHolderCenter_W(machine);
+  const double floor_top_z = machine.p.z() + kCoffeeHolderFloorTop_m;
+  const double lid_underside_z = machine.p.z() + kCoffeeLidUnderside_m;
+  const double pod_bottom_z = pod.p.z() - kCoffeePodHalfHeight_m, pod_top_z = pod.p.z() + kCoffeePodHalfHeight_m;
+  return HorizontalDistance_m(pod.p, holder) <= 0.0052 && TiltFromUp_rad(pod) < 15 * kDeg &&
+         pod_bottom_z >= floor_top_z - 0.002 && pod_top_z <= lid_underside_z + 0.001;
+}
+
+bool TaskSuccess(TaskKind kind, const SceneQuery& s) {
+  switch (kind) {
+    case TaskKind::kStack: return StackSuccess(s);
+    case TaskKind::kStackThree: return StackThreeSuccess(s);
+    case TaskKind::kCoffee: return s.LidAngle_rad() < 15 * kDeg && CoffeePodSeated(s);
+    case TaskKind::kThreading: return ThreadingSuccess(s);
+    case TaskKind::kThreePieceAssembly: return ThreePieceSuccess(s);
+  }
+  return false;
+}
+
+std::map<std::string, int> TaskSubtaskSignals(TaskKind kind, const SceneQuery& s) {
+  switch (kind) {
+    case TaskKind::kStack: return {{"grasp", s.IsGrasping("cubeA")}};
+    case TaskKind::kStackThree:
+      return {{"grasp_1", s.IsGrasping("cubeA")}, {"stack_1", CubeAOnB(s)}, {"grasp_2", s.IsGrasping("cubeC")}};
+    case TaskKind::kCoffee: return {{"grasp", s.IsGrasping("coffee_pod")}};
+    case TaskKind::kThreading: return {{"grasp", s.IsGrasping("needle")}};
+    case TaskKind::kThreePieceAssembly:
+      return {{"grasp_1", s.IsGrasping("piece_1")},
+              {"insert_1", PieceOneInserted(s) && !s.IsGrasping("piece_1")},
+              {"grasp_2", s.IsGrasping("piece_2")}};
+  }
+  return {};
+}
+
+std::map<std::string, bool> TaskOodPredicates(TaskKind kind, const SceneQuery& s) {
+  std::map<std::string, bool> out;
+  switch (kind) {
+    case TaskKind::kStack: break;
+    case TaskKind::kStackThree: {
+      const Pose c = s.ObjectPose_W("cubeC");
+      const bool held = s.IsGrasping("cubeC");
+      out["cubeC_tilted"] = !held && OnTable(c) && BoxTiltFromFlat_rad(c) > 20 * kDeg;
+      out["cubeC_off_table"] = !held && !OnTable(c);
+      break;
+    }
+    case TaskKind::kCoffee: {
+      const Pose machine = s.ObjectPose_W("coffee_machine"), pod = s.ObjectPose_W("coffee_pod");
+      const bool held = s.IsGrasping("coffee_pod");
+      const bool seated = CoffeePodSeated(s);
+      const Eigen::Vector3d holder = CoffeeHolderCenter_W(machine);
+      const bool near_holder = HorizontalDistance_m(pod.p, holder) < 0.05 && pod.p.z() > machine.p.z() + 0.12;
+      out["pod_toppled"] = !held && !near_holder && TiltFromUp_rad(pod) > 45 * kDeg;
+      out["pod_jammed"] = !held && near_holder && !seated;
+      out["pod_off_table"] = !held && !near_holder && !OnTable(pod);
+      out["lid_closed_on_unseated_pod"] = s.LidAngle_rad() < 60 * kDeg && !seated;
+      break;
+    }
+    case TaskKind::kThreading: {
+      const Pose tripod = s.ObjectPose_W("tripod"), start = s.InitialObjectPose_W("tripod");
+      out["tripod_knocked_over"] = TiltFromUp_rad(tripod) > 30 * kDeg;
+      out["tripod_moved"] = HorizontalDistance_m(tripod.p, start.p) > 0.03;
+      break;
+    }
+    case TaskKind::kThreePieceAssembly: {
+      const Pose p1 = s.ObjectPose_W("piece_1"), p2 = s.ObjectPose_W("piece_2");
+      out["t_block_tilted"] = !s.IsGrasping("piece_1") && TiltFromUp_rad(p1) > 15 * kDeg;
+      const double d12 = HorizontalDistance_m(p1.p, p2.p);
+      const bool resting_on_assembly = d12 < 0.12 && p2.p.z() > kTableTop_m + 0.075;
+      out["u_block_misplaced"] = !s.IsGrasping("piece_2") &&
+                                 (TiltFromUp_rad(p2) > 20 * kDeg || (resting_on_assembly && d12 > 0.02));
+      break;
+    }
+  }
+  return out;
+}
+
+}  // namespace flare::sim

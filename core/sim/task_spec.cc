@@ -1,0 +1,172 @@
+#include "core/sim/task_spec.h"
+
+#include <algorithm>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
+#include "nlohmann/json.hpp"
+
+namespace flare::sim {
+namespace {
+
+using nlohmann::json;
+
+absl::Status FieldError(const std::string& source, const std::string& field, const std::string& what) {
+  return absl::InvalidArgumentError(absl::StrCat(source, ": field '", field, "': ", what));
+}
+
+absl::StatusOr<TaskKind> ParseKind(const std::string& s, const std::string& source) {
+  if (s == "stack") return TaskKind::kStack;
+  if (s == "stack_three") return TaskKind::kStackThree;
+  if (s == "coffee") return TaskKind::kCoffee;
+  if (s == "threading") return TaskKind::kThreading;
+  if (s == "three_piece_assembly") return TaskKind::kThreePieceAssembly;
+  return FieldError(source, "kind", absl::StrCat("unknown kind '", s,
+                                                 "' (expected stack, stack_three, coffee, threading, "
+                                                 "three_piece_assembly)"));
+}
+
+// Reads a [min, max] pair; a single number means a fixed value.
+absl::Status ReadRange(const json& j, const std::string& key, const std::string& field, const std::string& source,
+                       double* lo, double* hi) {
+  if (!j.contains(key)) return FieldError(source, field + "." + key, "missing");
+  const json& v = j.at(key);
+  if (v.is_number()) {
+    *lo = *hi = v.get<double>();
+    return absl::OkStatus();
+  }
+  if (!v.is_array() || v.size() != 2 || !v[0].is_number() || !v[1].is_number()) {
+    return FieldError(source, field + "." + key, "expected a number or [min, max]");
+  }
+  *lo = v[0].get<double>();
+  *hi = v[1].get<double>();
+  if (*lo > *hi) return FieldError(source, field + "." + key, absl::StrCat("min ", *lo, " > max ", *hi));
+  return absl::OkStatus();
+}
+
+}  // namespace
+
+const char* TaskKindName(TaskKind kind) {
+  switch (kind) {
+    case TaskKind::kStack: return "stack";
+    case TaskKind::kStackThree: return "stack_three";
+    case TaskKind::kCoffee: return "coffee";
+    case TaskKind::kThreading: return "threading";
+    case TaskKind::kThreePieceAssembly: return "three_piece_assembly";
+  }
+  return "unknown";
+}
+
+absl::StatusOr<TaskSpec> ParseTaskSpec(const std::string& json_text, const std::string& source) {
+  json j = json::parse(json_text, nullptr, /*allow_exceptions=*/false);
+  if (j.is_discarded()) return absl::InvalidArgumentError(absl::StrCat(source, ": not valid JSON"));
+  if (!j.is_object()) return absl::InvalidArgumentError(absl::StrCat(source, ": expected a JSON object"));
+  TaskSpec spec;
+  spec.source_path = source;
+  try {
+    for (const char* required : {"id", "kind", "instruction", "placement", "subtasks"}) {
+      if (!j.contains(required)) return FieldError(source, required, "missing");
+    }
+    spec.id = j.at("id").get<std::string>();
+    if (spec.id.empty()) return FieldError(source, "id", "empty");
+    auto kind = ParseKind(j.at("kind").get<std::string>(), source);
+    if (!kind.ok()) return kind.status();
+    spec.kind = *kind;
+    spec.instruction = j.at("instruction").get<std::string>();
+    spec.horizon_steps = j.value("horizon_steps", 500);
+    if (spec.horizon_steps < 1 || spec.horizon_steps > 100000) {
+      return FieldError(source, "horizon_steps", absl::StrCat("must be in [1, 100000], got ", spec.horizon_steps));
+    }
+    for (const json& p : j.at("placement")) {
+      PlacementRange r;
+      if (!p.contains("object")) return FieldError(source, "placement[].object", "missing");
+      r.object = p.at("object").get<std::string>();
+      const std::string field = "placement[" + r.object + "]";
+      if (auto s = ReadRange(p, "x_m", field, source, &r.x_min_m, &r.x_max_m); !s.ok()) return s;
+      if (auto s = ReadRange(p, "y_m", field, source, &r.y_min_m, &r.y_max_m); !s.ok()) return s;
+      if (auto s = ReadRange(p, "yaw_rad", field, source, &r.yaw_min_rad, &r.yaw_max_rad); !s.ok()) return s;
+      if (std::abs(r.x_min_m) > 0.4 || std::abs(r.x_max_m) > 0.4 || std::abs(r.y_min_m) > 0.4 ||
+          std::abs(r.y_max_m) > 0.4) {
+        return FieldError(source, field, "x/y must lie on the 0.8 x 0.8 m table (|v| <= 0.4)");
+      }
+      spec.placement.push_back(r);
+    }
+    for (const json& s : j.at("subtasks")) {
+      Subtask st;
+      st.object = s.at("object").get<std::string>();
+      st.term_signal = s.value("term_signal", std::string());
+      spec.subtasks.push_back(st);
+    }
+    if (spec.subtasks.empty()) return FieldError(source, "subtasks", "at least one subtask is required");
+    for (size_t i = 0; i + 1 < spec.subtasks.size(); ++i) {
+      if (spec.subtasks[i].term_signal.empty()) {
+        return FieldError(source, absl::StrCat("subtasks[", i, "].term_signal"),
+                          "only the last subtask may omit its termination signal");
+      }
+    }
+    if (j.contains("subtask_offset_range")) {
+      double lo, hi;
+      if (auto s = ReadRange(j, "subtask_offset_range", "", source, &lo, &hi); !s.ok()) return s;
+      spec.subtask_offset_min = static_cast<int>(lo);
+      spec.subtask_offset_max = static_cast<int>(hi);
+    }
+    spec.source_selection = j.value("source_selection", std::string("random"));
+    if (spec.source_selection != "random" && spec.source_selection != "nearest") {
+      return FieldError(source, "source_selection", "expected 'random' or 'nearest', got '" + spec.source_selection + "'");
+    }
+    spec.nearest_k = j.value("nearest_k", 3);
+    if (j.contains("reset_skills")) {
+      for (const json& r : j.at("reset_skills")) {
+        ResetSkill skill;
+        skill.object = r.at("object").get<std::string>();
+        skill.instruction = r.at("instruction").get<std::string>();
+        for (const json& p : r.value("ood_predicates", json::array())) skill.ood_predicates.push_back(p.get<std::string>());
+        spec.reset_skills.push_back(skill);
+      }
+    }
+    spec.agentview_distance_scale = j.value("agentview_distance_scale", 1.0);
+  } catch (const json::exception& e) {
+    return absl::InvalidArgumentError(absl::StrCat(source, ": wrong type in task file: ", e.what()));
+  }
+  return spec;
+}
+
+std::string DefaultTaskConfigDir() {
+  if (const char* env = std::getenv("FLARE_CONFIG_DIR"); env != nullptr && *env != '\0') return env;
+  return std::string(FLARE_SOURCE_DIR) + "/configs/tasks";
+}
+
+absl::StatusOr<TaskSpec> LoadTaskSpec(const std::string& config_dir, const std::string& task_id) {
+  const std::string path = config_dir + "/" + task_id + ".json";
+  std::ifstream in(path);
+  if (!in) {
+    auto ids = ListTaskIds(config_dir);
+    std::string known = ids.ok() ? absl::StrJoin(*ids, ", ") : std::string("(none)");
+    return absl::NotFoundError(absl::StrCat("unknown task '", task_id, "' (known: ", known, ")"));
+  }
+  std::stringstream ss;
+  ss << in.rdbuf();
+  auto spec = ParseTaskSpec(ss.str(), path);
+  if (!spec.ok()) return spec.status();
+  if (spec->id != task_id) {
+    return absl::InvalidArgumentError(absl::StrCat(path, ": field 'id' is '", spec->id, "', expected '", task_id, "'"));
+  }
+  return spec;
+}
+
+absl::StatusOr<std::vector<std::string>> ListTaskIds(const std::string& config_dir) {
+  std::error_code ec;
+  std::vector<std::string> ids;
+  for (const auto& entry : std::filesystem::directory_iterator(config_dir, ec)) {
+    if (entry.path().extension() == ".json") ids.push_back(entry.path().stem().string());
+  }
+  if (ec) return absl::NotFoundError(absl::StrCat("task config directory '", config_dir, "': ", ec.message()));
+  std::sort(ids.begin(), ids.end());
+  return ids;
+}
+
+}  // namespace flare::sim
