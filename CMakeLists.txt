@@ -62,7 +62,11 @@ add_library(flare_sim STATIC
   core/sim/task_logic.cc
   core/sim/renderer.cc
   core/sim/env.cc
-  core/sim/expert.cc)
+  core/sim/expert.cc
+  core/sim/expert_stack.cc
+  core/sim/expert_coffee.cc
+  core/sim/expert_threading.cc
+  core/sim/expert_assembly.cc)
 target_link_libraries(flare_sim PUBLIC flare_common mujoco::mujoco PkgConfig::OSMESA nlohmann_json::nlohmann_json
   absl::str_format absl::random_random)
 
@@ -73,10 +77,11 @@ target_link_libraries(flare_data PUBLIC flare_sim PkgConfig::HDF5 ${OpenCV_LIBS}
 
 # ---- services (thin gRPC front ends) -------------------------------------------------------
 add_library(flare_metrics STATIC services/common/metrics.cc)
-target_link_libraries(flare_metrics PUBLIC prometheus-cpp::pull prometheus-cpp::core absl::status)
+target_link_libraries(flare_metrics PUBLIC prometheus-cpp::pull prometheus-cpp::core absl::status absl::statusor absl::strings)
 
 add_library(flare_sim_service STATIC services/sim/sim_service.cc services/common/status_map.cc)
-target_link_libraries(flare_sim_service PUBLIC flare_sim flare_proto flare_metrics gRPC::grpc++_reflection)
+target_link_libraries(flare_sim_service PUBLIC flare_sim flare_proto flare_metrics gRPC::grpc++_reflection
+  absl::synchronization absl::random_random absl::str_format)
 
 add_executable(flare-sim services/sim/main.cc)
 target_link_libraries(flare-sim PRIVATE flare_sim_service absl::flags absl::flags_parse)
@@ -109,6 +114,8 @@ flare_test(dataset_test flare_data)
 add_executable(flare_write_sample_dataset tests/tools/write_sample_dataset.cc)
 target_link_libraries(flare_write_sample_dataset PRIVATE flare_data)
 flare_test(sim_service_test flare_sim_service)
+flare_test(metrics_test flare_metrics)
+flare_test(status_map_test flare_sim_service)
 add_test(NAME dataset_h5py_test
   COMMAND /usr/bin/python3 -m pytest -q ${CMAKE_SOURCE_DIR}/tests/python/test_dataset_h5py.py
   WORKING_DIRECTORY ${CMAKE_BINARY_DIR})

@@ -137,9 +137,12 @@ class SimServiceTest : public ::testing::Test {
     registry_.reset();
   }
 
-  std::string CreateSession(const std::string& task_id = kTask) {
+  std::string CreateSession(const std::string& task_id = kTask, bool render_images = false) {
     v1::CreateSessionRequest request;
     request.set_task_id(task_id);
+    request.set_render_images(render_images);
+    request.set_image_width_px(32);
+    request.set_image_height_px(32);
     v1::CreateSessionResponse response;
     const grpc::Status status = stub_->CreateSession(Context().get(), request, &response);
     EXPECT_TRUE(status.ok()) << status.error_message();
@@ -447,13 +450,14 @@ TEST_F(SimServiceTest, PrivilegedStateHasEveryObjectPose) {
   EXPECT_FALSE(response.state().success());
 }
 
+// Each session renders too, so that offscreen contexts are exercised from several server threads.
 TEST_F(SimServiceTest, ConcurrentSessionsStepIndependently) {
   StartServer();
   constexpr int kSessions = 4;
   constexpr int kSteps = 5;
   std::vector<std::string> ids;
   for (int i = 0; i < kSessions; ++i) {
-    ids.push_back(CreateSession());
+    ids.push_back(CreateSession(kTask, /*render_images=*/true));
     ASSERT_TRUE(Reset(ids.back(), static_cast<uint64_t>(i)).ok());
   }
   std::vector<StreamResult> results(kSessions);
@@ -466,6 +470,7 @@ TEST_F(SimServiceTest, ConcurrentSessionsStepIndependently) {
     ASSERT_TRUE(results[i].status.ok()) << results[i].status.error_message();
     ASSERT_EQ(results[i].responses.size(), static_cast<size_t>(kSteps));
     EXPECT_EQ(results[i].responses.back().observation().step(), kSteps);
+    EXPECT_GT(results[i].responses.back().observation().images_size(), 0);
   }
 }
 

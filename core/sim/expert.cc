@@ -7,36 +7,16 @@
 #include "absl/strings/str_cat.h"
 #include "core/sim/model_builder.h"
 #include "core/sim/task_logic.h"
+#include "core/sim/expert_plan.h"
 
 namespace flare::sim {
-namespace {
 
-constexpr double kOpen = -1.0, kClose = 1.0;
 
 Eigen::Vector3d Horizontal(const Eigen::Vector3d& v) {
   Eigen::Vector3d h(v.x(), v.y(), 0.0);
   const double n = h.norm();
   return n > 1e-9 ? Eigen::Vector3d(h / n) : Eigen::Vector3d::UnitX();
 }
-
-// One step of the plan: where the grip site should go, what the gripper does, and when it is done.
-struct Phase {
-  std::string name;
-  std::function<Pose(const Env&)> target;
-  double gripper = kOpen;
-  double pos_tol_m = 0.004;
-  double rot_tol_rad = 0.05;
-  int min_steps = 0;
-  int max_steps = 60;
-  double gain = 1.0;
-  std::function<void(const Env&)> on_enter;  // records measurements the later phases use
-};
-
-// Memory shared by a plan's phases (for example the held object's pose in the hand).
-struct Memory {
-  Pose X_EO;  // the held object in the grip-site frame, measured at grasp
-  double target_yaw_rad = 0;
-};
 
 class PhaseExpert : public ScriptedExpert {
  public:
@@ -48,6 +28,7 @@ class PhaseExpert : public ScriptedExpert {
       Phase& ph = phases_[index_];
       if (!entered_) {
         if (ph.on_enter) ph.on_enter(env);
+        if (index_ > 0 && phases_[index_ - 1].gripper != ph.gripper) integral_m_.setZero();
         entered_ = true;
         steps_in_phase_ = 0;
       }
@@ -61,7 +42,18 @@ class PhaseExpert : public ScriptedExpert {
         continue;
       }
       ++steps_in_phase_;
-      return ActionToward(X_WE, X_WT, ph.gripper, ph.gain * speed_);
+      // Integral action removes the controller's steady-state sag under a held load (OSC has
+      // no integrator and compensates only the arm's own gravity).
+      const Eigen::Vector3d e = X_WT.p - X_WE.p;
+      if (e.norm() < 0.03) {
+        integral_m_ += e;
+      } else {
+        integral_m_ *= 0.8;
+      }
+      for (int i = 0; i < 3; ++i) integral_m_(i) = std::clamp(integral_m_(i), -0.08, 0.08);
+      Pose X_WT_corrected = X_WT;
+      X_WT_corrected.p += 0.5 * integral_m_;
+      return ActionToward(X_WE, X_WT_corrected, ph.gripper, ph.gain * speed_);
     }
     // Plan finished: hold still with the last gripper command.
     const double g = phases_.empty() ? kOpen : phases_.back().gripper;
@@ -74,17 +66,9 @@ class PhaseExpert : public ScriptedExpert {
   std::vector<Phase> phases_;
   double speed_;
   size_t index_ = 0;
+  Eigen::Vector3d integral_m_ = Eigen::Vector3d::Zero();
   bool entered_ = false;
   int steps_in_phase_ = 0;
-};
-
-// Per-episode variation drawn from the seed.
-struct Style {
-  double open = -0.4;  // gripper command while open: a partial opening clears neighbours better
-  double speed;
-  double hover_m;
-  int pause_steps;
-  double grasp_dz_m;
 };
 
 Style DrawStyle(std::mt19937_64& rng) {
@@ -125,13 +109,6 @@ Pose At(const Eigen::Vector3d& p, const Eigen::Quaterniond& q) {
   return X;
 }
 
-// Grip-site target that brings the held object to X_WO_target, using the hand-object offset
-// measured now (so slip in the grasp is corrected step by step).
-Pose CarryTarget(const Env& env, const std::string& object, const Pose& X_WO_target) {
-  const Pose X_EO = Compose(Inverse(env.EefPose_W()), env.ObjectPose_W(object));
-  return Compose(X_WO_target, Inverse(X_EO));
-}
-
 // Pick `object` from the top: hover, descend to `grasp_height_m` above its frame, close, lift.
 void AddPick(std::vector<Phase>& plan, const std::string& object, double grasp_height_m, double lift_z_m,
              const Style& st, std::function<Eigen::Quaterniond(const Env&)> grasp_q) {
@@ -162,19 +139,49 @@ void AddPick(std::vector<Phase>& plan, const std::string& object, double grasp_h
                   kClose, 0.01, 0.1, 0, 40});
 }
 
-// Place the held object at a pose: move above, descend, release, retreat.
-void AddPlace(std::vector<Phase>& plan, const std::string& object, std::function<Pose(const Env&)> place_pose,
-              double above_m, const Style& st, double pos_tol_m = 0.003) {
+// Yaw of `q` about world z (for upright bodies).
+double YawOf(const Eigen::Quaterniond& q) {
+  const Eigen::Vector3d x = q * Eigen::Vector3d::UnitX();
+  return std::atan2(x.y(), x.x());
+}
+
+// Grip-site target that brings the held object's position to p_WO_target and turns it about
+// world z to yaw_target: the hand keeps pointing down and only yaws, so an object that pivots in
+// the grasp is not chased around the finger axis.
+Pose CarryTargetYaw(const Env& env, const std::string& object, const Eigen::Vector3d& p_WO_target,
+                    double yaw_error_rad) {
+  const Pose X_WE = env.EefPose_W(), X_WO = env.ObjectPose_W(object);
+  Pose X;
+  X.q = (QuatFromYaw(yaw_error_rad) * X_WE.q).normalized();
+  // The object's offset from the grip site turns with the hand.
+  const Eigen::Vector3d r_EO_W = X_WO.p - X_WE.p;
+  X.p = p_WO_target - QuatFromYaw(yaw_error_rad) * r_EO_W;
+  return X;
+}
+
+// Place the held object: carry above the goal, align there, lower, release, retreat.
+void AddPlace(std::vector<Phase>& plan, const std::string& object, std::function<PlaceGoal(const Env&)> goal,
+              double above_m, const Style& st, double pos_tol_m) {
+  auto target_at = [=](double dz) {
+    return [=](const Env& env) {
+      PlaceGoal g = goal(env);
+      g.p_WO.z() += dz;
+      return CarryTargetYaw(env, object, g.p_WO, g.yaw_error_rad);
+    };
+  };
+  // Travel at the lift height until above the goal, so the object never sweeps low over obstacles.
+  auto travel_z = std::make_shared<double>(0.0);
   plan.push_back({"carry_" + object,
                   [=](const Env& env) {
-                    Pose X = place_pose(env);
-                    X.p.z() += above_m;
-                    return CarryTarget(env, object, X);
+                    Pose X = target_at(above_m)(env);
+                    X.p.z() = std::max(X.p.z(), *travel_z);
+                    return X;
                   },
-                  kClose, 0.006, 0.05, 0, 100});
-  plan.push_back({"lower_" + object,
-                  [=](const Env& env) { return CarryTarget(env, object, place_pose(env)); },
-                  kClose, pos_tol_m, 0.04, 2, 60, 0.6});
+                  kClose, 0.01, 0.1, 0, 120, 1.0, [=](const Env& env) { *travel_z = env.EefPose_W().p.z(); }});
+  plan.push_back({"above_" + object, target_at(above_m), kClose, 0.006, 0.05, 0, 60});
+  plan.push_back({"align_" + object, target_at(0.3 * above_m), kClose, pos_tol_m, 0.03, 0, 40, 0.7});
+  // Lowering ends on contact as well: once the object rests, the hand cannot reach the target.
+  plan.push_back({"lower_" + object, target_at(0.0), kClose, 0.006, 0.06, 2, 25, 0.6});
   plan.push_back({"release_" + object, [=](const Env& env) { return env.EefPose_W(); }, st.open, 1.0, 10.0,
                   st.pause_steps + 2, st.pause_steps + 2});
   auto retreat = std::make_shared<Pose>();
@@ -185,38 +192,12 @@ void AddPlace(std::vector<Phase>& plan, const std::string& object, std::function
                   }});
 }
 
-std::vector<Phase> StackPlan(const TaskSpec& spec, const Style& st) {
-  std::vector<Phase> plan;
-  auto box_grasp = [](const std::string& obj) {
-    return [obj](const Env& env) { return GraspAboutBoxAxes(env, obj); };
-  };
-  const double top = kTableTop_m;
-  AddPick(plan, "cubeA", 0.0, top + 0.16, st, box_grasp("cubeA"));
-  AddPlace(plan, "cubeA",
-           [](const Env& env) {
-             const Pose B = env.ObjectPose_W("cubeB");
-             return At(B.p + Eigen::Vector3d(0, 0, 0.025 + 0.02 + 0.004), env.ObjectPose_W("cubeA").q);
-           },
-           0.04, st);
-  if (spec.kind == TaskKind::kStackThree) {
-    AddPick(plan, "cubeC", 0.0, top + 0.2, st, box_grasp("cubeC"));
-    AddPlace(plan, "cubeC",
-             [](const Env& env) {
-               const Pose A = env.ObjectPose_W("cubeA");
-               return At(A.p + Eigen::Vector3d(0, 0, 0.02 + 0.02 + 0.004), env.ObjectPose_W("cubeC").q);
-             },
-             0.04, st);
-  }
-  plan.push_back({"retreat_up", [](const Env& env) {
-                    Pose X = env.EefPose_W();
-                    X.p.z() = std::max(X.p.z(), kTableTop_m + 0.25);
-                    return X;
-                  },
-                  kOpen, 0.01, 0.1, 0, 20});
-  return plan;
+// The yaw in {reference + offset + k * period} nearest to `current`.
+double NearestSymmetricYaw(double reference, double offset, double period, double current) {
+  const double base = reference + offset;
+  const double k = std::round((current - base) / period);
+  return base + k * period;
 }
-
-}  // namespace
 
 Action ActionToward(const Pose& X_WE, const Pose& X_WT, double gripper, double gain) {
   Action a{};
@@ -251,9 +232,6 @@ Eigen::Quaterniond TopDownGrasp(const Eigen::Vector3d& finger_axis_W, const Eige
   return best.normalized();
 }
 
-std::vector<Phase> CoffeePlan(const Style& st);
-std::vector<Phase> ThreadingPlan(const Style& st);
-std::vector<Phase> ThreePiecePlan(const Style& st);
 
 absl::StatusOr<std::unique_ptr<ScriptedExpert>> ScriptedExpert::Create(const TaskSpec& spec, uint64_t seed) {
   std::mt19937_64 rng(seed * 0xD1B54A32D192ED03ULL + 7);
@@ -288,10 +266,5 @@ absl::StatusOr<ExpertEpisode> RunExpertEpisode(Env& env, ScriptedExpert& expert,
   return ep;
 }
 
-// ---- coffee, threading, assembly plans ---------------------------------------------------
-
-std::vector<Phase> CoffeePlan(const Style& st) { return {}; }
-std::vector<Phase> ThreadingPlan(const Style& st) { return {}; }
-std::vector<Phase> ThreePiecePlan(const Style& st) { return {}; }
 
 }  // namespace flare::sim

@@ -100,5 +100,6 @@ int main(int argc, char** argv) {
   server->Shutdown(std::chrono::system_clock::now() +
                    std::chrono::microseconds(static_cast<int64_t>(shutdown_grace_s * 1e6)));
   server->Wait();
+  std::cerr << "flare-sim: stopped\n";
   return 0;
 }

@@ -1,0 +1,68 @@
+// Internal building blocks of the scripted experts: phases, per-episode style, and the pick and
+// place primitives every task's plan is made of. Each task's plan lives in its own file.
+#pragma once
+
+#include <functional>
+#include <memory>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "core/sim/env.h"
+#include "core/sim/expert.h"
+
+namespace flare::sim {
+
+inline constexpr double kOpen = -1.0, kClose = 1.0;
+
+// One step of the plan: where the grip site should go, what the gripper does, and when it is done.
+struct Phase {
+  std::string name;
+  std::function<Pose(const Env&)> target;
+  double gripper = kOpen;
+  double pos_tol_m = 0.004;
+  double rot_tol_rad = 0.05;
+  int min_steps = 0;
+  int max_steps = 60;
+  double gain = 1.0;
+  std::function<void(const Env&)> on_enter;  // records measurements the later phases use
+};
+
+// Per-episode variation drawn from the seed.
+struct Style {
+  double open = -0.4;  // gripper command while open: a partial opening clears neighbours better
+  double speed;
+  double hover_m;
+  int pause_steps;
+  double grasp_dz_m;
+};
+
+// Where the held object should go: position and the yaw correction still to apply.
+struct PlaceGoal {
+  Eigen::Vector3d p_WO;
+  double yaw_error_rad = 0;
+};
+
+Style DrawStyle(std::mt19937_64& rng);
+Eigen::Vector3d Horizontal(const Eigen::Vector3d& v);
+Pose At(const Eigen::Vector3d& p, const Eigen::Quaterniond& q);
+double YawOf(const Eigen::Quaterniond& q);
+// The yaw in {reference + offset + k * period} nearest to `current`.
+double NearestSymmetricYaw(double reference, double offset, double period, double current);
+// Top-down grasp across one of a box's horizontal axes (see expert.cc for the choice).
+Eigen::Quaterniond GraspAboutBoxAxes(const Env& env, const std::string& object);
+Pose CarryTargetYaw(const Env& env, const std::string& object, const Eigen::Vector3d& p_WO_target,
+                    double yaw_error_rad);
+// Pick `object` from the top: hover, descend to `grasp_height_m` above its frame, close, lift.
+void AddPick(std::vector<Phase>& plan, const std::string& object, double grasp_height_m, double lift_z_m,
+             const Style& st, std::function<Eigen::Quaterniond(const Env&)> grasp_q);
+// Place the held object: carry above the goal, align there, lower, release, retreat.
+void AddPlace(std::vector<Phase>& plan, const std::string& object, std::function<PlaceGoal(const Env&)> goal,
+              double above_m, const Style& st, double pos_tol_m = 0.003);
+
+std::vector<Phase> StackPlan(const TaskSpec& spec, const Style& st);
+std::vector<Phase> CoffeePlan(const Style& st);
+std::vector<Phase> ThreadingPlan(const Style& st);
+std::vector<Phase> ThreePiecePlan(const Style& st);
+
+}  // namespace flare::sim

@@ -1,0 +1,40 @@
+// Scripted expert plans for Stack and StackThree.
+#include <algorithm>
+#include <cmath>
+
+#include "core/sim/expert_plan.h"
+#include "core/sim/model_builder.h"
+#include "core/sim/task_logic.h"
+
+namespace flare::sim {
+
+std::vector<Phase> StackPlan(const TaskSpec& spec, const Style& st) {
+  std::vector<Phase> plan;
+  auto box_grasp = [](const std::string& obj) {
+    return [obj](const Env& env) { return GraspAboutBoxAxes(env, obj); };
+  };
+  const double top = kTableTop_m;
+  AddPick(plan, "cubeA", 0.0, top + 0.16, st, box_grasp("cubeA"));
+  AddPlace(plan, "cubeA",
+           [](const Env& env) {
+             return PlaceGoal{env.ObjectPose_W("cubeB").p + Eigen::Vector3d(0, 0, 0.025 + 0.02 + 0.004), 0.0};
+           },
+           0.04, st);
+  if (spec.kind == TaskKind::kStackThree) {
+    AddPick(plan, "cubeC", 0.0, top + 0.2, st, box_grasp("cubeC"));
+    AddPlace(plan, "cubeC",
+             [](const Env& env) {
+               return PlaceGoal{env.ObjectPose_W("cubeA").p + Eigen::Vector3d(0, 0, 0.02 + 0.02 + 0.004), 0.0};
+             },
+             0.04, st);
+  }
+  plan.push_back({"retreat_up", [](const Env& env) {
+                    Pose X = env.EefPose_W();
+                    X.p.z() = std::max(X.p.z(), kTableTop_m + 0.25);
+                    return X;
+                  },
+                  kOpen, 0.01, 0.1, 0, 20});
+  return plan;
+}
+
+}  // namespace flare::sim
