@@ -81,7 +81,7 @@ target_link_libraries(flare_metrics PUBLIC prometheus-cpp::pull prometheus-cpp::
 
 add_library(flare_sim_service STATIC services/sim/sim_service.cc services/common/status_map.cc)
 target_link_libraries(flare_sim_service PUBLIC flare_sim flare_proto flare_metrics gRPC::grpc++_reflection
-  absl::synchronization absl::random_random absl::str_format)
+  absl::synchronization absl::random_random absl::str_format absl::cleanup)
 
 add_executable(flare-sim services/sim/main.cc)
 target_link_libraries(flare-sim PRIVATE flare_sim_service absl::flags absl::flags_parse)
@@ -92,6 +92,8 @@ add_executable(flare cli/main.cc cli/demos.cc cli/bench.cc cli/bench_grpc.cc)
 target_link_libraries(flare PRIVATE flare_sim flare_data flare_sim_service)
 endif() # DEVTEMP
 add_executable(tune /tmp/tune/tune.cc) # DEVTEMP
+add_executable(probe /tmp/tune/probe.cc) # DEVTEMP
+target_link_libraries(probe PRIVATE flare_sim) # DEVTEMP
 target_link_libraries(tune PRIVATE flare_sim) # DEVTEMP
 
 # ---- tests -------------------------------------------------------------------------------

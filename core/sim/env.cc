@@ -409,7 +409,11 @@ absl::Status Env::SetState(const std::vector<double>& st) {
   for (int i = 0; i < m->nu; ++i) d->ctrl[i] = st[k++];
   s.step_count = static_cast<int>(st[k++]);
   s.drop_steps_remaining = static_cast<int>(st[k++]);
+  // mj_forward overwrites qacc_warmstart; restore it so the next step starts the solver exactly
+  // where the original trajectory did (bit-exact continuation).
+  std::vector<double> warmstart(d->qacc_warmstart, d->qacc_warmstart + m->nv);
   mj_forward(m, d);
+  std::copy(warmstart.begin(), warmstart.end(), d->qacc_warmstart);
   return absl::OkStatus();
 }
 

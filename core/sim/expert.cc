@@ -181,7 +181,7 @@ void AddPlace(std::vector<Phase>& plan, const std::string& object, std::function
   plan.push_back({"above_" + object, target_at(above_m), kClose, 0.006, 0.05, 0, 60});
   plan.push_back({"align_" + object, target_at(0.3 * above_m), kClose, pos_tol_m, 0.03, 0, 40, 0.7});
   // Lowering ends on contact as well: once the object rests, the hand cannot reach the target.
-  plan.push_back({"lower_" + object, target_at(0.0), kClose, 0.006, 0.06, 2, 25, 0.6});
+  plan.push_back({"lower_" + object, target_at(0.0), kClose, std::max(pos_tol_m, 0.004), 0.06, 2, 25, 0.6});
   plan.push_back({"release_" + object, [=](const Env& env) { return env.EefPose_W(); }, st.open, 1.0, 10.0,
                   st.pause_steps + 2, st.pause_steps + 2});
   auto retreat = std::make_shared<Pose>();

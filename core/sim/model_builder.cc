@@ -142,10 +142,11 @@ std::string CoffeeXml() {
         "euler=\"0 0 %.5f\" rgba=\"0.6 0.6 0.65 1\" %s/>\n",
         k, cx + rc * std::cos(th), cy + rc * std::sin(th), cz, wall / 2, 0.0095, hh, th, machine_physics);
   }
+  // The floor is a thin box: MuJoCo 2.2's cylinder-cylinder contacts let the pod sink a few mm.
   xml << absl::StrFormat(
-      "<geom name=\"coffee_holder_floor\" type=\"cylinder\" pos=\"%.5f %.5f %.5f\" size=\"%.5f 0.0025\" rgba=\"0.6 0.6 "
-      "0.65 1\" %s/>\n",
-      cx, cy, kCoffeeHolderFloorTop_m - 0.0025, r_in + wall, machine_physics);
+      "<geom name=\"coffee_holder_floor\" type=\"box\" pos=\"%.5f %.5f %.5f\" size=\"%.5f %.5f 0.0025\" rgba=\"0.6 "
+      "0.6 0.65 1\" %s/>\n",
+      cx, cy, kCoffeeHolderFloorTop_m - 0.0025, r_in + wall, r_in + wall, machine_physics);
   xml << "<site name=\"coffee_holder_site\" pos=\"0 0.1061 0.174\" size=\"0.003\" group=\"3\"/>\n";
   // Lid on a hinge about x at the body's front-top edge.
   xml << absl::StrFormat("<body name=\"coffee_lid\" pos=\"%.5f %.5f %.5f\">\n", kCoffeeHingePos_m[0],
@@ -250,8 +251,13 @@ BuiltModel BuildModel(const TaskSpec& spec) {
   xml << "<geom name=\"floor\" type=\"plane\" size=\"3 3 0.1\" rgba=\"0.45 0.45 0.42 1\" contype=\"1\" "
          "conaffinity=\"3\"/>\n";
   xml << "<body name=\"table\" pos=\"0 0 0.775\">\n";
-  xml << "<geom name=\"table_top\" type=\"box\" size=\"0.4 0.4 0.025\" rgba=\"0.75 0.62 0.45 1\" friction=\"1 "
-         "0.005 0.0001\" contype=\"1\" conaffinity=\"3\"/>\n";
+  // The table top collides as a plane: MuJoCo 2.2's box-box test produces spurious deep contacts
+  // for large boxes resting face down (the coffee machine was thrown off), and cylinders sink into
+  // boxes; plane contacts are exact. The box stays as the visual (see docs/deviations.md).
+  xml << "<geom name=\"table_top\" type=\"plane\" pos=\"0 0 0.025\" size=\"0.4 0.4 0.01\" rgba=\"0.75 0.62 0.45 "
+         "1\" friction=\"1 0.005 0.0001\" contype=\"1\" conaffinity=\"3\"/>\n";
+  xml << "<geom name=\"table_visual\" type=\"box\" size=\"0.4 0.4 0.0249\" rgba=\"0.75 0.62 0.45 1\" contype=\"0\" "
+         "conaffinity=\"0\"/>\n";
   for (int sx : {-1, 1})
     for (int sy : {-1, 1})
       xml << absl::StrFormat(

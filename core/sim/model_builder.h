@@ -30,7 +30,7 @@ inline constexpr double kFingerMaxOpening_m = 0.04;  // per finger
 
 // Coffee machine layout, in the machine's root frame (at the table surface).
 inline constexpr double kCoffeeHolderCenter_m[3] = {0.0, 0.1061, 0.174};
-inline constexpr double kCoffeeHolderInnerRadius_m = 0.0275;
+inline constexpr double kCoffeeHolderInnerRadius_m = 0.028;
 inline constexpr double kCoffeeHolderFloorTop_m = 0.151;
 inline constexpr double kCoffeeLidUnderside_m = 0.207;   // when closed
 inline constexpr double kCoffeeHingePos_m[3] = {0.0, 0.0605, 0.2165};

@@ -72,6 +72,10 @@ Eigen::Vector3d CoffeeHolderCenter_W(const Pose& X_W_machine) { return Transform
 Eigen::Vector3d TripodRingCenter_W(const Pose& X_W_tripod) { return Transform(X_W_tripod, kTripodRingCenter_m); }
 Eigen::Vector3d NeedleShaftCenter_W(const Pose& X_W_needle) { return Transform(X_W_needle, kNeedleShaftCenter_m); }
 
+// MuJoCo 2.2's cylinder-box contact lets the resting pod sink about 3 mm into the holder floor,
+// so "at or above the floor" allows 5 mm (see docs/deviations.md).
+constexpr double kSeatTolerance_m = 0.005;
+
 bool CoffeePodSeated(const SceneQuery& s) {
   const Pose machine = s.ObjectPose_W("coffee_machine"), pod = s.ObjectPose_W("coffee_pod");
   const Eigen::Vector3d holder = CoffeeHolderCenter_W(machine);
@@ -79,7 +83,7 @@ bool CoffeePodSeated(const SceneQuery& s) {
   const double lid_underside_z = machine.p.z() + kCoffeeLidUnderside_m;
   const double pod_bottom_z = pod.p.z() - kCoffeePodHalfHeight_m, pod_top_z = pod.p.z() + kCoffeePodHalfHeight_m;
   return HorizontalDistance_m(pod.p, holder) <= 0.0052 && TiltFromUp_rad(pod) < 15 * kDeg &&
-         pod_bottom_z >= floor_top_z - 0.002 && pod_top_z <= lid_underside_z + 0.001;
+         pod_bottom_z >= floor_top_z - kSeatTolerance_m && pod_top_z <= lid_underside_z + 0.001;
 }
 
 bool TaskSuccess(TaskKind kind, const SceneQuery& s) {

@@ -7,6 +7,7 @@
 #include <utility>
 #include <vector>
 
+#include "absl/cleanup/cleanup.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
@@ -279,22 +280,33 @@ absl::Status SimServiceImpl::DoCreateSession(const v1::CreateSessionRequest& req
     }
     ++pending_sessions_;
   }
+  // Gives the slot back on every path out, an exception from the core included.
+  bool slot_released = false;
+  absl::Cleanup release_slot = [&] {
+    if (slot_released) return;
+    absl::MutexLock lock(&sessions_mu_);
+    --pending_sessions_;
+  };
 
   sim::EnvOptions env_options;
   env_options.image_width_px = session->image_width_px;
   env_options.image_height_px = session->image_height_px;
   env_options.render_images = session->render_images;
   absl::StatusOr<std::unique_ptr<sim::Env>> env = sim::Env::Create(spec, env_options);
+  const absl::Status create_status = env.status();
+  int state_size = 0;
+  std::vector<std::string> object_names;
+  if (create_status.ok()) {
+    state_size = (*env)->StateSize();
+    object_names = (*env)->ObjectNames();
+    absl::MutexLock session_lock(&session->mu);  // not shared yet; the lock keeps the annotations honest
+    session->env = std::move(env).value();
+  }
 
   absl::MutexLock lock(&sessions_mu_);
   --pending_sessions_;
-  if (!env.ok()) return env.status();
-  const int state_size = (*env)->StateSize();
-  const std::vector<std::string> object_names = (*env)->ObjectNames();
-  {
-    absl::MutexLock session_lock(&session->mu);
-    session->env = std::move(env).value();
-  }
+  slot_released = true;
+  if (!create_status.ok()) return create_status;
   std::string session_id;
   do {
     session_id = absl::StrFormat("%016x", absl::Uniform<uint64_t>(id_bitgen_));
