@@ -87,14 +87,12 @@ add_executable(flare-sim services/sim/main.cc)
 target_link_libraries(flare-sim PRIVATE flare_sim_service absl::flags absl::flags_parse)
 
 # ---- CLI ---------------------------------------------------------------------------------
-if(EXISTS ${CMAKE_SOURCE_DIR}/cli/bench_grpc.cc) # DEVTEMP
 add_executable(flare cli/main.cc cli/demos.cc cli/bench.cc cli/bench_grpc.cc)
 target_link_libraries(flare PRIVATE flare_sim flare_data flare_sim_service)
+if(EXISTS /tmp/tune/tune.cc) # DEVTEMP
+  add_executable(tune /tmp/tune/tune.cc) # DEVTEMP
+  target_link_libraries(tune PRIVATE flare_sim) # DEVTEMP
 endif() # DEVTEMP
-add_executable(tune /tmp/tune/tune.cc) # DEVTEMP
-add_executable(probe /tmp/tune/probe.cc) # DEVTEMP
-target_link_libraries(probe PRIVATE flare_sim) # DEVTEMP
-target_link_libraries(tune PRIVATE flare_sim) # DEVTEMP
 
 # ---- tests -------------------------------------------------------------------------------
 enable_testing()
@@ -110,6 +108,7 @@ endfunction()
 flare_test(pose_test flare_common)
 flare_test(task_spec_test flare_sim)
 flare_test(env_test flare_sim)
+flare_test(task_logic_test flare_sim)
 flare_test(expert_test flare_sim)
 flare_test(dataset_test flare_data)
 # Writes a synthetic 2-demo dataset for dataset_h5py_test (found through FLARE_BIN).

@@ -106,67 +106,87 @@ int Fail(const absl::Status& s) {
   return 1;
 }
 
-// `flare demos --all`: expert success table over every task, parallel over tasks and seeds.
-int RunAllTable(int n, uint64_t seed0, int workers) {
+// Writer options for a task's demo file in the robomimic layout.
+data::DatasetWriterOptions WriterOptions(const sim::TaskSpec& spec, bool images, bool overwrite) {
+  data::DatasetWriterOptions wo;
+  wo.env_name = EnvName(spec.id);
+  wo.task_id = spec.id;
+  wo.env_kwargs_json = absl::StrCat("{\"task_id\": \"", spec.id, "\", \"control_freq\": 20, \"horizon\": ",
+                                    spec.horizon_steps, ", \"controller\": \"OSC_POSE\"}");
+  wo.overwrite = overwrite;
+  wo.store_images = images;
+  return wo;
+}
+
+// `flare demos --all`: n expert trials (seeds seed0 .. seed0 + n - 1) on every task, in parallel
+// over tasks; successful demos go to <out_dir>/<task>.hdf5 when out_dir is set, the first trial's
+// video to <video_dir>/<task>_seed<S>.mp4; prints the success table.
+int RunAllTable(int n, uint64_t seed0, int workers, const std::string& out_dir, const std::string& video_dir,
+                bool overwrite) {
   auto ids = sim::ListTaskIds(sim::DefaultTaskConfigDir());
   if (!ids.ok()) return Fail(ids.status());
+  if (!out_dir.empty()) std::filesystem::create_directories(out_dir);
+  if (!video_dir.empty()) std::filesystem::create_directories(video_dir);
   struct Row {
-    std::atomic<int> done{0}, ok{0}, steps{0};
+    int done = 0, ok = 0, steps = 0;
+    std::string error;
   };
   std::vector<Row> rows(ids->size());
-  std::atomic<int> next{0}, total_done{0};
+  std::atomic<int> next{0}, total_done{0}, total_ok{0};
   const int total = n * static_cast<int>(ids->size());
   Progress progress("expert demos", total);
   std::mutex mu;
-  std::string first_error;
-  auto work = [&]() {
-    std::map<std::string, std::unique_ptr<sim::Env>> envs;
-    for (int k; (k = next.fetch_add(1)) < total;) {
-      const size_t ti = k / n;
-      const int trial = k % n;
-      const std::string& id = (*ids)[ti];
-      if (!envs.count(id)) {
-        auto spec = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), id);
-        if (!spec.ok()) {
-          std::lock_guard<std::mutex> l(mu);
-          first_error = spec.status().ToString();
-          return;
-        }
-        auto env = sim::Env::Create(*spec);
-        if (!env.ok()) {
-          std::lock_guard<std::mutex> l(mu);
-          first_error = env.status().ToString();
-          return;
-        }
-        envs[id] = std::move(*env);
-      }
-      sim::Env& env = *envs[id];
+  auto run_task = [&](size_t ti) {
+    Row& row = rows[ti];
+    const std::string& id = (*ids)[ti];
+    auto spec = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), id);
+    if (!spec.ok()) return void(row.error = spec.status().ToString());
+    auto env = sim::Env::Create(*spec);
+    if (!env.ok()) return void(row.error = env.status().ToString());
+    std::unique_ptr<data::DatasetWriter> writer;
+    if (!out_dir.empty()) {
+      auto w = data::DatasetWriter::Create(out_dir + "/" + id + ".hdf5", WriterOptions(*spec, false, overwrite));
+      if (!w.ok()) return void(row.error = w.status().ToString());
+      writer = std::move(*w);
+    }
+    for (int trial = 0; trial < n; ++trial) {
       const uint64_t seed = seed0 + trial;
-      bool success = false;
-      int steps = 0;
-      if (env.Reset(seed).ok()) {
-        auto expert = sim::ScriptedExpert::Create(env.spec(), seed);
-        auto ep = sim::RunExpertEpisode(env, **expert);
-        if (ep.ok()) {
-          success = ep->success;
-          steps = ep->steps;
+      const std::string video = (trial == 0 && !video_dir.empty())
+                                    ? absl::StrFormat("%s/%s_seed%llu.mp4", video_dir, id, (unsigned long long)seed)
+                                    : "";
+      data::EpisodeRecord rec;
+      auto ok = RecordEpisode(**env, seed, false, &rec, video);
+      if (!ok.ok()) return void(row.error = ok.status().ToString());
+      ++row.done;
+      row.steps += static_cast<int>(rec.actions.size());
+      if (*ok) {
+        ++row.ok;
+        ++total_ok;
+        if (writer) {
+          if (auto s = writer->AppendDemo(rec); !s.ok()) return void(row.error = s.ToString());
         }
       }
-      rows[ti].done++;
-      rows[ti].ok += success;
-      rows[ti].steps += steps;
       const int d = ++total_done;
       std::lock_guard<std::mutex> l(mu);
-      progress.Update(d, id);
+      progress.Update(d, absl::StrFormat("success %.0f%%  %s", 100.0 * total_ok / d, id));
+    }
+    if (writer && row.ok > 0) {
+      if (auto s = writer->Finalize(); !s.ok()) row.error = s.ToString();
     }
   };
   std::vector<std::thread> pool;
-  for (int w = 0; w < workers; ++w) pool.emplace_back(work);
+  for (int w = 0; w < workers; ++w) {
+    pool.emplace_back([&]() {
+      for (int k; (k = next.fetch_add(1)) < static_cast<int>(ids->size());) run_task(k);
+    });
+  }
   for (auto& t : pool) t.join();
   progress.Finish();
-  if (!first_error.empty()) {
-    std::fprintf(stderr, "flare: %s\n", first_error.c_str());
-    return 1;
+  for (size_t i = 0; i < ids->size(); ++i) {
+    if (!rows[i].error.empty()) {
+      std::fprintf(stderr, "flare: %s: %s\n", (*ids)[i].c_str(), rows[i].error.c_str());
+      return 1;
+    }
   }
   std::printf("\nScripted expert success (seeds %llu..%llu, %d trials per task)\n\n",
               static_cast<unsigned long long>(seed0), static_cast<unsigned long long>(seed0 + n - 1), n);
@@ -175,12 +195,15 @@ int RunAllTable(int n, uint64_t seed0, int workers) {
   for (size_t i = 0; i < ids->size(); ++i) {
     const int d = rows[i].done, ok = rows[i].ok;
     const Interval ci = WilsonInterval(ok, d);
-    std::printf("| %s | %d | %d | %.1f%% | [%.1f, %.1f] | %.0f |\n", (*ids)[i].c_str(), d, ok, 100.0 * ok / std::max(1, d),
-                100 * ci.lo, 100 * ci.hi, static_cast<double>(rows[i].steps) / std::max(1, d));
+    std::printf("| %s | %d | %d | %.1f%% | [%.1f, %.1f] | %.0f |\n", (*ids)[i].c_str(), d, ok,
+                100.0 * ok / std::max(1, d), 100 * ci.lo, 100 * ci.hi,
+                static_cast<double>(rows[i].steps) / std::max(1, d));
     all_ok += ok;
     all_n += d;
   }
   std::printf("| **all** | %d | %d | %.1f%% | | |\n", all_n, all_ok, 100.0 * all_ok / std::max(1, all_n));
+  if (!out_dir.empty()) std::printf("\nDemo datasets: %s/<task>.hdf5\n", out_dir.c_str());
+  if (!video_dir.empty()) std::printf("Videos of the first trial per task: %s/\n", video_dir.c_str());
   return 0;
 }
 
@@ -235,7 +258,9 @@ int RunDemos(const std::vector<std::string>& argv) {
   if (!seed.ok()) return Fail(seed.status());
   if (!workers.ok()) return Fail(workers.status());
   if (*n < 1) return Fail(absl::InvalidArgumentError(absl::StrCat("--n must be >= 1, got ", *n)));
-  if (args->Has("all")) return RunAllTable(*n, *seed, std::max(1, *workers));
+  if (args->Has("all")) {
+    return RunAllTable(*n, *seed, std::max(1, *workers), args->Get("out"), args->Get("video"), args->Has("overwrite"));
+  }
   if (!args->Has("task")) return Fail(absl::InvalidArgumentError("--task is required (see `flare tasks`)"));
   auto spec = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), args->Get("task"));
   if (!spec.ok()) return Fail(spec.status());
@@ -245,14 +270,7 @@ int RunDemos(const std::vector<std::string>& argv) {
   if (!env.ok()) return Fail(env.status());
   std::unique_ptr<data::DatasetWriter> writer;
   if (args->Has("out")) {
-    data::DatasetWriterOptions wo;
-    wo.env_name = EnvName(spec->id);
-    wo.task_id = spec->id;
-    wo.env_kwargs_json = absl::StrCat("{\"task_id\": \"", spec->id, "\", \"control_freq\": 20, \"horizon\": ",
-                                      spec->horizon_steps, ", \"controller\": \"OSC_POSE\"}");
-    wo.overwrite = args->Has("overwrite");
-    wo.store_images = images;
-    auto w = data::DatasetWriter::Create(args->Get("out"), wo);
+    auto w = data::DatasetWriter::Create(args->Get("out"), WriterOptions(*spec, images, args->Has("overwrite")));
     if (!w.ok()) return Fail(w.status());
     writer = std::move(*w);
   }

@@ -32,6 +32,18 @@ class PhaseExpert : public ScriptedExpert {
         entered_ = true;
         steps_in_phase_ = 0;
       }
+      if (!ph.hold_object.empty() && ph.retry_from >= 0 && !env.IsGrasping(ph.hold_object)) {
+        // Lost the object: pick it again rather than chase an object that is not in the hand.
+        if (regrasps_ < kMaxRegrasps) {
+          ++regrasps_;
+          index_ = static_cast<size_t>(ph.retry_from);
+          entered_ = false;
+          integral_m_.setZero();
+          continue;
+        }
+        index_ = phases_.size();  // give up: hold still, the attempt fails
+        break;
+      }
       const Pose X_WT = ph.target(env);
       const double e_pos = (X_WT.p - X_WE.p).norm();
       const double e_rot = AngleBetween(X_WE.q, X_WT.q);
@@ -45,14 +57,16 @@ class PhaseExpert : public ScriptedExpert {
       // Integral action removes the controller's steady-state sag under a held load (OSC has
       // no integrator and compensates only the arm's own gravity).
       const Eigen::Vector3d e = X_WT.p - X_WE.p;
-      if (e.norm() < 0.03) {
+      if (ph.gripper <= 0.0) {
+        integral_m_.setZero();  // no load in the hand, nothing to compensate
+      } else if (e.norm() < 0.03) {
         integral_m_ += e;
       } else {
         integral_m_ *= 0.8;
       }
       for (int i = 0; i < 3; ++i) integral_m_(i) = std::clamp(integral_m_(i), -0.08, 0.08);
       Pose X_WT_corrected = X_WT;
-      X_WT_corrected.p += 0.5 * integral_m_;
+      X_WT_corrected.p += 0.15 * integral_m_;
       return ActionToward(X_WE, X_WT_corrected, ph.gripper, ph.gain * speed_);
     }
     // Plan finished: hold still with the last gripper command.
@@ -67,6 +81,7 @@ class PhaseExpert : public ScriptedExpert {
   double speed_;
   size_t index_ = 0;
   Eigen::Vector3d integral_m_ = Eigen::Vector3d::Zero();
+  int regrasps_ = 0;
   bool entered_ = false;
   int steps_in_phase_ = 0;
 };
@@ -131,12 +146,16 @@ void AddPick(std::vector<Phase>& plan, const std::string& object, double grasp_h
                     return At(X.p + Eigen::Vector3d(0, 0, grasp_height_m + st.grasp_dz_m), *q_memo);
                   },
                   kClose, 1.0, 10.0, st.pause_steps + 4, st.pause_steps + 4});
+  const int approach = static_cast<int>(plan.size()) - 3;
   plan.push_back({"lift_" + object,
                   [=](const Env& env) {
                     const Pose X_WE = env.EefPose_W();
                     return At(Eigen::Vector3d(X_WE.p.x(), X_WE.p.y(), lift_z_m), *q_memo);
                   },
                   kClose, 0.01, 0.1, 0, 40});
+  // A missed grasp shows at the lift: try the pick again.
+  plan.back().hold_object = object;
+  plan.back().retry_from = approach;
 }
 
 // Yaw of `q` about world z (for upright bodies).
@@ -182,6 +201,17 @@ void AddPlace(std::vector<Phase>& plan, const std::string& object, std::function
   plan.push_back({"align_" + object, target_at(0.3 * above_m), kClose, pos_tol_m, 0.03, 0, 40, 0.7});
   // Lowering ends on contact as well: once the object rests, the hand cannot reach the target.
   plan.push_back({"lower_" + object, target_at(0.0), kClose, std::max(pos_tol_m, 0.004), 0.06, 2, 25, 0.6});
+  int approach = -1;
+  for (int i = static_cast<int>(plan.size()) - 1; i >= 0; --i) {
+    if (plan[i].name == "approach_" + object) {
+      approach = i;
+      break;
+    }
+  }
+  for (size_t i = plan.size() - 4; i < plan.size(); ++i) {
+    plan[i].hold_object = object;
+    plan[i].retry_from = approach;
+  }
   plan.push_back({"release_" + object, [=](const Env& env) { return env.EefPose_W(); }, st.open, 1.0, 10.0,
                   st.pause_steps + 2, st.pause_steps + 2});
   auto retreat = std::make_shared<Pose>();
@@ -242,7 +272,7 @@ absl::StatusOr<std::unique_ptr<ScriptedExpert>> ScriptedExpert::Create(const Tas
     case TaskKind::kStackThree: plan = StackPlan(spec, st); break;
     case TaskKind::kCoffee: plan = CoffeePlan(st); break;
     case TaskKind::kThreading: plan = ThreadingPlan(st); break;
-    case TaskKind::kThreePieceAssembly: plan = ThreePiecePlan(st); break;
+    case TaskKind::kThreePieceAssembly: return MakeThreePieceExpert(st);
   }
   return std::unique_ptr<ScriptedExpert>(new PhaseExpert(std::move(plan), st.speed));
 }

@@ -1,37 +1,457 @@
-// Scripted expert plan for ThreePieceAssembly.
+// Scripted expert for ThreePieceAssembly.
+//
+// The shared PhaseExpert runs a straight list of phases; this task needs a few branches (a missed
+// grasp is retried, a piece that catches on the rim is lifted and re-aligned), so it has its own
+// small phase machine with labelled jumps. The control law is PhaseExpert's: MimicGen's clipped
+// delta toward a target recomputed from the measured scene every step, plus the integral term.
+//
+// Geometry the plan relies on (see ThreePieceXml in model_builder.cc):
+//   base     frame at the plate centre, top at +0.019, hole +-0.057 (square, base yaw).
+//   piece_1  frame at the plate centre, plate +-0.051 x +-0.017, ridge along local y at x = 0,
+//            0.034 wide, top at +0.085. Resting in the hole its frame is at table + 0.017.
+//   piece_2  frame at the centre of the 3x3x3 block, bottom at -0.06; slot along local x
+//            (0.04 wide, 0.08 tall), top cube +0.06..+0.10. Seated its rows rest on the base top,
+//            frame at base + 0.079.
+// The hand is always kept pointing straight down with an explicit yaw (absolute orientation
+// targets), so it cannot drift while carrying; the grasped piece's pose in the hand is measured
+// every step.
 #include <algorithm>
 #include <cmath>
+#include <cstring>
+#include <memory>
+#include <random>
 
 #include "core/sim/expert_plan.h"
 #include "core/sim/model_builder.h"
 #include "core/sim/task_logic.h"
 
 namespace flare::sim {
+namespace {
 
-std::vector<Phase> ThreePiecePlan(const Style& st) {
-  std::vector<Phase> plan;
-  // Piece 1: grasp the ridge's top cube with the fingers across the ridge.
-  AddPick(plan, "piece_1", 0.068, kTableTop_m + 0.25, st, [](const Env& env) {
-    const Pose X = env.ObjectPose_W("piece_1");
-    return TopDownGrasp(X.q * Eigen::Vector3d::UnitX(), env.EefPose_W().q);
-  });
-  AddPlace(plan, "piece_1",
-           [](const Env& env) {
-             const Pose base = env.ObjectPose_W("base"), p1 = env.ObjectPose_W("piece_1");
-             const double yaw = NearestSymmetricYaw(YawOf(base.q), 0.0, M_PI / 2, YawOf(p1.q));
-             return PlaceGoal{Eigen::Vector3d(base.p.x(), base.p.y(), kTableTop_m + 0.0175), yaw - YawOf(p1.q)};
-           },
-           0.08, st, 0.003);
-  // Piece 2: grasp the top cube; its slot (local x) goes along piece 1's ridge (local y).
-  AddPick(plan, "piece_2", 0.086, kTableTop_m + 0.33, st, [](const Env& env) { return GraspAboutBoxAxes(env, "piece_2"); });
-  AddPlace(plan, "piece_2",
-           [](const Env& env) {
-             const Pose base = env.ObjectPose_W("base"), p1 = env.ObjectPose_W("piece_1"), p2 = env.ObjectPose_W("piece_2");
-             const double yaw = NearestSymmetricYaw(YawOf(p1.q), M_PI / 2, M_PI, YawOf(p2.q));
-             return PlaceGoal{Eigen::Vector3d(p1.p.x(), p1.p.y(), base.p.z() + 0.079), yaw - YawOf(p2.q)};
-           },
-           0.08, st, 0.003);
-  return plan;
+constexpr double kP1GraspHeight_m = 0.042;  // grip site above piece_1's frame: on the ridge
+constexpr double kP2GraspHeight_m = 0.079;  // grip site above piece_2's frame: top cube
+constexpr double kP1RestAboveTable_m = 0.017;
+constexpr double kP2SeatAboveBase_m = 0.079;
+constexpr double kBaseTop_m = 0.019;  // above the base frame
+constexpr double kRidgeTop_m = 0.085;  // above piece_1's frame
+constexpr double kP2Bottom_m = 0.06;   // below piece_2's frame
+
+double WrapPi(double a) { return std::remainder(a, 2 * M_PI); }
+// The angle a + k * period nearest to ref.
+double WrapNear(double a, double period, double ref) { return a + period * std::round((ref - a) / period); }
+
+// Grip-site orientation pointing straight down with the hand's x axis at `yaw` (fingers close
+// along the hand's y axis, which is x turned by -90 degrees).
+Eigen::Quaterniond Down(double yaw) {
+  const double c = std::cos(yaw), s = std::sin(yaw);
+  Eigen::Matrix3d R;
+  R.col(0) = Eigen::Vector3d(c, s, 0);
+  R.col(1) = Eigen::Vector3d(s, -c, 0);
+  R.col(2) = Eigen::Vector3d(0, 0, -1);
+  return Eigen::Quaterniond(R).normalized();
+}
+
+// Hand yaw whose finger axis lies along the horizontal direction `axis_yaw` (mod pi): the one
+// nearest `ref`, unless that is more than 100 degrees from the neutral yaw (0), where the wrist
+// runs out of travel.
+double HandYawForFingerAxis(double axis_yaw, double ref) {
+  double y = WrapNear(axis_yaw + M_PI / 2, M_PI, ref);
+  y = WrapPi(y);
+  if (std::abs(y) > 100 * M_PI / 180) y = WrapPi(y + M_PI);
+  return y;
+}
+
+// Reach of the Panda (model_builder.cc's DH chain): the wrist point (link 6's origin) can be at
+// most 0.7194 m from the shoulder (joint 2), at q4 = -0.47. Beyond q4 = -0.47 lies a second,
+// stretched solution down to the q4 limit (-0.07, 0.705 m); an arm that ends up there cannot pull
+// the hand back in (the OSC pushes q4 into its limit and stalls), so targets keep the wrist
+// within 0.70 m, where only the bent solution exists.
+const Eigen::Vector3d kShoulder_W(kRobotBaseX_m, 0.0, kRobotBaseZ_m + 0.333);
+constexpr double kSiteToLink7_m = 0.1034 + 0.107;
+constexpr double kWristOffset_m = 0.088;
+constexpr double kReachLimit_m = 0.700;  // wrist-to-shoulder, enforced on every target
+constexpr double kReachPlan_m = 0.690;   // what grasp poses are planned for
+
+double WristDistance(const Pose& X_WE) {
+  const Eigen::Vector3d axis = X_WE.q * Eigen::Vector3d::UnitZ();  // flange toward the fingers
+  const Eigen::Vector3d link7 = X_WE.p - kSiteToLink7_m * axis;
+  const Eigen::Vector3d out = Horizontal(link7 - kShoulder_W);
+  Eigen::Vector3d back = -(out - out.dot(axis) * axis);
+  back.normalize();
+  return (link7 + kWristOffset_m * back - kShoulder_W).norm();
+}
+
+// Pulls a target horizontally toward the robot until the wrist is within reach.
+Pose ClampReach(Pose X) {
+  for (int i = 0; i < 40 && WristDistance(X) > kReachLimit_m; ++i) {
+    X.p -= 0.005 * Horizontal(X.p - kShoulder_W);
+  }
+  return X;
+}
+
+// Grasp orientation at grip point p: pointing down with the hand at `hand_yaw`, tilted about the
+// finger axis (fingertips away from the robot) just enough that the wrist stays within reach.
+Eigen::Quaterniond ReachableGrasp(const Eigen::Vector3d& p, double hand_yaw) {
+  const Eigen::Quaterniond q0 = Down(hand_yaw);
+  const Eigen::Vector3d a = q0 * Eigen::Vector3d::UnitY();
+  const Eigen::Vector3d tips = a.cross(-Eigen::Vector3d::UnitZ());  // where +pitch moves the tips
+  const double sign = tips.dot(Horizontal(p - kShoulder_W)) >= 0 ? 1.0 : -1.0;
+  Eigen::Quaterniond q = q0;
+  for (int deg = 0; deg <= 20; ++deg) {
+    q = (Eigen::AngleAxisd(sign * deg * M_PI / 180, a) * q0).normalized();
+    if (WristDistance(At(p, q)) <= kReachPlan_m) break;
+  }
+  return q;
+}
+
+struct APhase {
+  std::string name;
+  std::function<Pose(const Env&)> target;
+  double gripper = kOpen;
+  double pos_tol_m = 0.004;
+  double rot_tol_rad = 0.05;
+  int min_steps = 0;
+  int max_steps = 60;
+  double gain = 1.0;
+  std::function<void(const Env&)> on_enter;
+  // Optional extra completion test (checked after min_steps), e.g. "the piece has come to rest".
+  std::function<bool(const Env&, int steps)> done;
+  // Label of the phase to run next ("" = the following one); `reached` is false on a timeout.
+  std::function<std::string(const Env&, bool reached)> next;
+};
+
+class AssemblyExpert : public ScriptedExpert {
+ public:
+  AssemblyExpert(std::vector<APhase> phases, double speed) : phases_(std::move(phases)), speed_(speed) {}
+
+  Action Act(const Env& env) override {
+    const Pose X_WE = env.EefPose_W();
+    for (int guard = 0; guard < 64 && index_ < phases_.size(); ++guard) {
+      APhase& ph = phases_[index_];
+      if (!entered_) {
+        if (ph.on_enter) ph.on_enter(env);
+        if (ph.gripper != last_gripper_) integral_m_.setZero();
+        last_gripper_ = ph.gripper;
+        entered_ = true;
+        steps_in_phase_ = 0;
+      }
+      const Pose X_WT = ClampReach(ph.target(env));
+      const double e_pos = (X_WT.p - X_WE.p).norm();
+      const double e_rot = AngleBetween(X_WE.q, X_WT.q);
+      const bool reached = e_pos < ph.pos_tol_m && e_rot < ph.rot_tol_rad;
+      const bool extra = ph.done && steps_in_phase_ >= ph.min_steps && ph.done(env, steps_in_phase_);
+      if ((reached && steps_in_phase_ >= ph.min_steps) || extra || steps_in_phase_ >= ph.max_steps) {
+        const std::string label = ph.next ? ph.next(env, reached || extra) : "";
+        entered_ = false;
+        if (label.empty()) {
+          ++index_;
+        } else {
+          index_ = IndexOf(label);
+        }
+        continue;
+      }
+      ++steps_in_phase_;
+      const Eigen::Vector3d e = X_WT.p - X_WE.p;
+      if (e.norm() < 0.03) {
+        integral_m_ += 0.4 * e;
+      } else {
+        integral_m_ *= 0.8;
+      }
+      for (int i = 0; i < 3; ++i) integral_m_(i) = std::clamp(integral_m_(i), -0.08, 0.08);
+      Pose X_WT_corrected = X_WT;
+      X_WT_corrected.p += 0.5 * integral_m_;
+      return ActionToward(X_WE, X_WT_corrected, ph.gripper, ph.gain * speed_);
+    }
+    return ActionToward(X_WE, X_WE, last_gripper_);
+  }
+  bool Finished() const override { return index_ >= phases_.size(); }
+  std::string PhaseName() const override { return index_ < phases_.size() ? phases_[index_].name : "done"; }
+
+ private:
+  size_t IndexOf(const std::string& label) const {
+    for (size_t i = 0; i < phases_.size(); ++i)
+      if (phases_[i].name == label) return i;
+    return phases_.size();
+  }
+
+  std::vector<APhase> phases_;
+  double speed_;
+  size_t index_ = 0;
+  Eigen::Vector3d integral_m_ = Eigen::Vector3d::Zero();
+  double last_gripper_ = kOpen;
+  bool entered_ = false;
+  int steps_in_phase_ = 0;
+};
+
+// Hand target that brings the held object's frame to p_WO_goal, level, with yaw `yaw_goal`.
+// The hand's orientation comes from the grasp as it was made (object level on the table, X_OE),
+// corrected for any yaw slip since; its position from the object's measured offset, so the
+// object's own frame lands on the goal even when it swings a little in the fingers.
+Pose CarryLevel(const Env& env, const std::string& object, const Pose& X_OE, const Eigen::Vector3d& p_WO_goal,
+                double yaw_goal) {
+  const Pose X_WE = env.EefPose_W(), X_WO = env.ObjectPose_W(object);
+  const Pose X_WO_nominal = Compose(X_WE, Inverse(X_OE));  // where the object would be if rigid
+  const double slip = WrapPi(YawOf(X_WO.q) - YawOf(X_WO_nominal.q));
+  const Eigen::Quaterniond q = (QuatFromYaw(yaw_goal - slip) * X_OE.q).normalized();
+  const Eigen::Quaterniond turn = q * X_WE.q.conjugate();
+  return At(p_WO_goal - turn * (X_WO.p - X_WE.p), q);
+}
+
+// Per-episode state shared by the phases.
+struct Memo {
+  Pose X_OE;  // the hand in the held object's frame, as grasped
+  Eigen::Vector3d grasp_p = Eigen::Vector3d::Zero();  // grip site at the grasp
+  Eigen::Quaterniond grasp_q = Eigen::Quaterniond::Identity();  // orientation of the current pick
+  double p1_goal_yaw = 0;     // piece_1's yaw in the base
+  double lift_ref_z = 0;      // object height at the grasp
+  double rot_sign = 1;        // which way piece_1 turns when both ways are equally good
+  int tries_1 = 0, tries_2 = 0, inserts_1 = 0, seats_2 = 0;
+  double last_z = 0;
+  int still_steps = 0;
+};
+
+// Counts steps during which `object` has not moved down (for "has it come to rest" tests).
+bool Settled(const Env& env, const std::string& object, Memo& m, double eps_m, int need) {
+  const double z = env.ObjectPose_W(object).p.z();
+  if (z > m.last_z - eps_m) {
+    ++m.still_steps;
+  } else {
+    m.still_steps = 0;
+  }
+  m.last_z = z;
+  return m.still_steps >= need;
+}
+
+// Pick `object` from the top: approach high, hover, descend to `grasp_h` above its frame, close,
+// lift a little and check that it came along (else open and try again), then raise to lift_z.
+void AddPickPhases(std::vector<APhase>& plan, const std::string& object, double grasp_h, double lift_z,
+                   const Style& st, std::shared_ptr<Memo> m, std::function<double(const Env&)> choose_hand_yaw,
+                   int* tries) {
+  const double safe_z = kTableTop_m + 0.19;  // fingertips clear piece_2's top (table + 0.16)
+  plan.push_back({"approach_" + object,
+                  [=](const Env& env) {
+                    const Pose X = env.ObjectPose_W(object), E = env.EefPose_W();
+                    const Eigen::Vector3d hover = X.p + Eigen::Vector3d(0, 0, grasp_h + st.hover_m);
+                    // Stay high until nearly above the object, so the fingers sweep over neighbours.
+                    const double dxy = std::hypot(hover.x() - E.p.x(), hover.y() - E.p.y());
+                    Eigen::Vector3d p = hover;
+                    if (dxy > 0.03) p.z() = std::max(hover.z(), safe_z);
+                    return At(p, m->grasp_q);
+                  },
+                  st.open, 0.01, 0.06, 0, 90, 1.0, [=](const Env& env) {
+                    const Pose X = env.ObjectPose_W(object);
+                    m->grasp_q = ReachableGrasp(X.p + Eigen::Vector3d(0, 0, grasp_h), choose_hand_yaw(env));
+                  }});
+  plan.push_back({"descend_" + object,
+                  [=](const Env& env) {
+                    const Pose X = env.ObjectPose_W(object);
+                    return At(X.p + Eigen::Vector3d(0, 0, grasp_h + st.grasp_dz_m), m->grasp_q);
+                  },
+                  st.open, 0.003, 0.04, 0, 50, 0.8});
+  plan.push_back({"close_" + object,
+                  [=](const Env& env) {
+                    const Pose X = env.ObjectPose_W(object);
+                    return At(X.p + Eigen::Vector3d(0, 0, grasp_h + st.grasp_dz_m), m->grasp_q);
+                  },
+                  kClose, 1.0, 10.0, st.pause_steps + 4, st.pause_steps + 4, 1.0,
+                  [=](const Env& env) { m->lift_ref_z = env.ObjectPose_W(object).p.z(); }});
+  plan.push_back({"lift_" + object,
+                  [=](const Env& env) {
+                    return At(Eigen::Vector3d(m->grasp_p.x(), m->grasp_p.y(), m->lift_ref_z + grasp_h + 0.05), m->grasp_q);
+                  },
+                  kClose, 0.01, 0.06, 0, 25, 1.0,
+                  [=](const Env& env) {
+                    m->X_OE = Compose(Inverse(env.ObjectPose_W(object)), env.EefPose_W());
+                    m->grasp_p = env.EefPose_W().p;
+                  },
+                  nullptr,
+                  [=](const Env& env, bool) -> std::string {
+                    const bool ok = env.IsGrasping(object) && env.ObjectPose_W(object).p.z() > m->lift_ref_z + 0.025;
+                    if (ok || *tries >= 3) return "";
+                    ++*tries;
+                    return "regrasp_" + object;
+                  }});
+  plan.push_back({"raise_" + object,
+                  [=](const Env& env) {
+                    return At(Eigen::Vector3d(m->grasp_p.x(), m->grasp_p.y(), lift_z), m->grasp_q);
+                  },
+                  kClose, 0.015, 1.0, 0, 30});
+}
+
+void AddRegrasp(std::vector<APhase>& plan, const std::string& object, const Style& st, std::shared_ptr<Memo> m) {
+  auto hold = std::make_shared<Pose>();
+  plan.push_back({"regrasp_" + object, [=](const Env&) { return *hold; }, st.open, 1.0, 10.0, st.pause_steps + 2,
+                  st.pause_steps + 2, 1.0,
+                  [=](const Env& env) {
+                    *hold = env.EefPose_W();
+                    hold->p.z() += 0.03;
+                    hold->q = m->grasp_q;
+                  },
+                  nullptr, [=](const Env&, bool) -> std::string { return "approach_" + object; }});
+}
+
+}  // namespace
+
+std::unique_ptr<ScriptedExpert> MakeThreePieceExpert(const Style& st) {
+  auto m = std::make_shared<Memo>();
+  {
+    // Extra per-episode variation drawn from the style (which way piece_1 turns on a tie).
+    uint64_t bits;
+    std::memcpy(&bits, &st.speed, sizeof bits);
+    std::mt19937_64 rng(bits ^ 0x9E3779B97F4A7C15ULL);
+    m->rot_sign = (rng() & 1) ? 1.0 : -1.0;
+  }
+  std::vector<APhase> plan;
+  const double table = kTableTop_m;
+
+  // ---- Piece 1: grasp the ridge, fingers across it (along local x). ----
+  AddPickPhases(plan, "piece_1", kP1GraspHeight_m, table + 0.25, st, m,
+                [](const Env& env) {
+                  const Pose X = env.ObjectPose_W("piece_1");
+                  return HandYawForFingerAxis(YawOf(X.q), YawOf(env.EefPose_W().q));
+                },
+                &m->tries_1);
+  auto p1_goal = [](const Env& env) {
+    const Pose base = env.ObjectPose_W("base");
+    return Eigen::Vector3d(base.p.x(), base.p.y(), base.p.z() - kBaseTop_m + kP1RestAboveTable_m);
+  };
+  // Piece_1's yaw in the base: a multiple of 90 degrees from the base's, chosen so that piece_2
+  // (slot along its local x) then fits over the ridge (local y) without turning.
+  auto choose_p1_yaw = [m](const Env& env) {
+    const double base_yaw = YawOf(env.ObjectPose_W("base").q);
+    const double p1 = YawOf(env.ObjectPose_W("piece_1").q), p2 = YawOf(env.ObjectPose_W("piece_2").q);
+    const double want = WrapNear(p2 - M_PI / 2, M_PI, p1);
+    const double c0 = WrapNear(base_yaw, M_PI / 2, want);
+    double best = c0, best_cost = 1e9;
+    for (double cand : {c0, c0 + M_PI, c0 - M_PI}) {
+      const double turn = WrapPi(cand - p1);
+      const double cost = std::round(std::abs(turn) * 180 / M_PI) + (turn * m->rot_sign < 0 ? 0.5 : 0.0);
+      if (cost < best_cost) {
+        best_cost = cost;
+        best = p1 + turn;
+      }
+    }
+    m->p1_goal_yaw = best;
+  };
+  auto travel1 = std::make_shared<double>(0.0);
+  plan.push_back({"carry_piece_1",
+                  [=](const Env& env) {
+                    Eigen::Vector3d g = p1_goal(env);
+                    g.z() += 0.06;
+                    Pose X = CarryLevel(env, "piece_1", m->X_OE, g, m->p1_goal_yaw);
+                    X.p.z() = std::max(X.p.z(), *travel1);
+                    return X;
+                  },
+                  kClose, 0.012, 0.08, 0, 120, 1.0,
+                  [=](const Env& env) {
+                    choose_p1_yaw(env);
+                    *travel1 = env.EefPose_W().p.z();
+                  }});
+  plan.push_back({"above_piece_1",
+                  [=](const Env& env) {
+                    Eigen::Vector3d g = p1_goal(env);
+                    g.z() += 0.045;
+                    return CarryLevel(env, "piece_1", m->X_OE, g, m->p1_goal_yaw);
+                  },
+                  kClose, 0.002, 0.025, 3, 60, 0.8});
+  plan.push_back({"insert_piece_1",
+                  [=](const Env& env) {
+                    Eigen::Vector3d g = p1_goal(env);
+                    g.z() -= 0.006;
+                    return CarryLevel(env, "piece_1", m->X_OE, g, m->p1_goal_yaw);
+                  },
+                  kClose, 0.002, 0.03, 3, 50, 0.5, [=](const Env&) { m->still_steps = 0; m->last_z = 10; },
+                  [=](const Env& env, int) {
+                    const double z = env.ObjectPose_W("piece_1").p.z();
+                    return z < p1_goal(env).z() + 0.003 || Settled(env, "piece_1", *m, 0.0005, 4);
+                  },
+                  [=](const Env& env, bool) -> std::string {
+                    const double z = env.ObjectPose_W("piece_1").p.z();
+                    if (z < p1_goal(env).z() + 0.006 || m->inserts_1 >= 3) return "";
+                    ++m->inserts_1;  // caught on the rim: lift and align again
+                    return "above_piece_1";
+                  }});
+  plan.push_back({"release_piece_1", [](const Env& env) { return env.EefPose_W(); }, st.open, 1.0, 10.0,
+                  st.pause_steps + 2, st.pause_steps + 2});
+  auto retreat1 = std::make_shared<Pose>();
+  plan.push_back({"retreat_piece_1", [=](const Env&) { return *retreat1; }, st.open, 0.015, 0.1, 0, 25, 1.0,
+                  [=](const Env& env) {
+                    *retreat1 = env.EefPose_W();
+                    retreat1->p.z() += 0.08;
+                  }});
+
+  // ---- Piece 2: grasp the top cube; its slot goes over the ridge. ----
+  AddPickPhases(plan, "piece_2", kP2GraspHeight_m, table + 0.28, st, m,
+                [](const Env& env) {
+                  // The top cube is square. Close across the slot when that grasp is within reach:
+                  // the block then swings (elastically, about the finger axis) along the slot,
+                  // where it has room. A far block is taken along the slot with the hand tilted.
+                  const Pose X = env.ObjectPose_W("piece_2");
+                  const double yaw = YawOf(X.q);
+                  const Eigen::Vector3d p = X.p + Eigen::Vector3d(0, 0, kP2GraspHeight_m);
+                  const double ref = YawOf(env.EefPose_W().q);
+                  const double across = HandYawForFingerAxis(yaw + M_PI / 2, ref);
+                  if (WristDistance(At(p, Down(across))) <= kReachPlan_m) return across;
+                  return HandYawForFingerAxis(yaw, ref);
+                },
+                &m->tries_2);
+  auto p2_goal = [](const Env& env) {
+    const Pose base = env.ObjectPose_W("base"), p1 = env.ObjectPose_W("piece_1");
+    return Eigen::Vector3d(p1.p.x(), p1.p.y(), base.p.z() + kP2SeatAboveBase_m);
+  };
+  auto p2_yaw = [](const Env& env) {
+    const double p1 = YawOf(env.ObjectPose_W("piece_1").q), p2 = YawOf(env.ObjectPose_W("piece_2").q);
+    return WrapNear(p1 + M_PI / 2, M_PI, p2);
+  };
+  const double clear2 = kRidgeTop_m + kP2Bottom_m;  // piece_2's frame above piece_1's where it clears the ridge
+  auto travel2 = std::make_shared<double>(0.0);
+  plan.push_back({"carry_piece_2",
+                  [=](const Env& env) {
+                    Eigen::Vector3d g = p2_goal(env);
+                    g.z() = std::max(g.z(), env.ObjectPose_W("piece_1").p.z() + clear2) + 0.04;
+                    Pose X = CarryLevel(env, "piece_2", m->X_OE, g, p2_yaw(env));
+                    X.p.z() = std::max(X.p.z(), *travel2);
+                    return X;
+                  },
+                  kClose, 0.012, 0.08, 0, 120, 1.0, [=](const Env& env) { *travel2 = env.EefPose_W().p.z(); }});
+  plan.push_back({"above_piece_2",
+                  [=](const Env& env) {
+                    Eigen::Vector3d g = p2_goal(env);
+                    g.z() = env.ObjectPose_W("piece_1").p.z() + clear2 + 0.02;
+                    return CarryLevel(env, "piece_2", m->X_OE, g, p2_yaw(env));
+                  },
+                  kClose, 0.0015, 0.02, 4, 60, 0.8});
+  plan.push_back({"lower_piece_2",
+                  [=](const Env& env) {
+                    Eigen::Vector3d g = p2_goal(env);
+                    g.z() -= 0.006;
+                    return CarryLevel(env, "piece_2", m->X_OE, g, p2_yaw(env));
+                  },
+                  kClose, 0.002, 0.03, 3, 50, 0.5, [=](const Env&) { m->still_steps = 0; m->last_z = 10; },
+                  [=](const Env& env, int) {
+                    const double z = env.ObjectPose_W("piece_2").p.z();
+                    return z < p2_goal(env).z() + 0.003 || Settled(env, "piece_2", *m, 0.0005, 4);
+                  },
+                  [=](const Env& env, bool) -> std::string {
+                    const double z = env.ObjectPose_W("piece_2").p.z();
+                    if (z < p2_goal(env).z() + 0.008 || m->seats_2 >= 3) return "";
+                    ++m->seats_2;  // resting on the ridge: lift and align again
+                    return "above_piece_2";
+                  }});
+  plan.push_back({"release_piece_2", [](const Env& env) { return env.EefPose_W(); }, st.open, 1.0, 10.0,
+                  st.pause_steps + 2, st.pause_steps + 2});
+  auto retreat2 = std::make_shared<Pose>();
+  plan.push_back({"retreat_piece_2", [=](const Env&) { return *retreat2; }, st.open, 0.015, 0.1, 0, 30, 1.0,
+                  [=](const Env& env) {
+                    *retreat2 = env.EefPose_W();
+                    retreat2->p.z() += 0.08;
+                  },
+                  nullptr, [](const Env&, bool) -> std::string { return "end"; }});
+  // Jump targets for missed grasps (reached only by label).
+  AddRegrasp(plan, "piece_1", st, m);
+  AddRegrasp(plan, "piece_2", st, m);
+  plan.push_back({"end", [](const Env& env) { return env.EefPose_W(); }, st.open, 1.0, 10.0, 1000, 1000});
+  return std::unique_ptr<ScriptedExpert>(new AssemblyExpert(std::move(plan), st.speed));
 }
 
 }  // namespace flare::sim

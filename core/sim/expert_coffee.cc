@@ -31,8 +31,12 @@ std::vector<Phase> CoffeePlan(const Style& style) {
   // Grasp the pod's upper part, fingers across the machine front so they clear the holder later.
   const double grasp_above_center_m = kCoffeePodHalfHeight_m - 0.012;
   AddPick(plan, "coffee_pod", grasp_above_center_m, kTableTop_m + 0.30, st, [](const Env& env) {
-    const Pose X_WM = env.ObjectPose_W("coffee_machine");
-    return TopDownGrasp(X_WM.q * Eigen::Vector3d::UnitX(), env.EefPose_W().q);
+    // The pod's contact shape is a 12-sided prism: close the pads on two opposite faces (normals
+    // every 30 degrees), the pair nearest to the machine's x axis. Closing on a vertex squeezes
+    // the pod out of the fingers.
+    const double machine_x = YawOf(env.ObjectPose_W("coffee_machine").q);
+    const double face = NearestSymmetricYaw(YawOf(env.ObjectPose_W("coffee_pod").q), 0.0, M_PI / 6, machine_x);
+    return TopDownGrasp(Eigen::Vector3d(std::cos(face), std::sin(face), 0.0), env.EefPose_W().q);
   });
   // Lower the pod partly into the holder (the fingertips stay above the rim) and let it drop in.
   AddPlace(plan, "coffee_pod",
@@ -44,7 +48,10 @@ std::vector<Phase> CoffeePlan(const Style& style) {
            },
            0.08, st, 0.0015);
   // Close the lid: from behind it, push it past upright, then press it down.
-  plan.push_back({"lid_behind_high", [](const Env& env) { return InMachineFrame(env, {0, -0.04, 0.31}); }, kClose,
+  // Over the open lid (its top edge is about 0.30 m up in the machine frame), then down behind it.
+  plan.push_back({"lid_over", [](const Env& env) { return InMachineFrame(env, {0, 0.11, 0.37}); }, kClose, 0.015, 0.15,
+                  0, 40});
+  plan.push_back({"lid_behind_high", [](const Env& env) { return InMachineFrame(env, {0, -0.04, 0.37}); }, kClose,
                   0.01, 0.1, 0, 60});
   plan.push_back({"lid_behind", [](const Env& env) { return InMachineFrame(env, {0, -0.04, 0.255}); }, kClose, 0.006,
                   0.08, 0, 40});

@@ -26,7 +26,13 @@ struct Phase {
   int max_steps = 60;
   double gain = 1.0;
   std::function<void(const Env&)> on_enter;  // records measurements the later phases use
+  // While set, the phase needs `hold_object` in the hand; if the grasp is lost the plan goes back
+  // to phase `retry_from` (a fresh pick), at most kMaxRegrasps times per episode.
+  std::string hold_object;
+  int retry_from = -1;
 };
+
+inline constexpr int kMaxRegrasps = 2;
 
 // Per-episode variation drawn from the seed.
 struct Style {
@@ -63,6 +69,7 @@ void AddPlace(std::vector<Phase>& plan, const std::string& object, std::function
 std::vector<Phase> StackPlan(const TaskSpec& spec, const Style& st);
 std::vector<Phase> CoffeePlan(const Style& st);
 std::vector<Phase> ThreadingPlan(const Style& st);
-std::vector<Phase> ThreePiecePlan(const Style& st);
+// ThreePieceAssembly has its own phase machine (retries need branches); see expert_assembly.cc.
+std::unique_ptr<ScriptedExpert> MakeThreePieceExpert(const Style& st);
 
 }  // namespace flare::sim

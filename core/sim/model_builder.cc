@@ -67,7 +67,9 @@ std::string PandaXml() {
       << "/>\n";
   xml << "<site name=\"grip_site\" pos=\"0 0 0.1034\" size=\"0.004\" rgba=\"1 0 0 0.5\" group=\"3\"/>\n";
   xml << "<camera name=\"robot0_eye_in_hand\" pos=\"0.05 0 0.02\" xyaxes=\"0 -1 0 1 0 0\" fovy=\"75\"/>\n";
-  // Two fingers on slide joints; inner pad faces sit at y = +-q.
+  // Two fingers on slide joints; inner pad faces sit at y = +-q. The pads' contacts are stiff and
+  // dominate the mix (solmix): with soft contacts a 40 N squeeze pushes the pads centimetres into a
+  // light object such as the 9 g coffee pod, which then slips out.
   for (int side = 0; side < 2; ++side) {
     const double s = side == 0 ? 1.0 : -1.0;
     const char* nm = side == 0 ? "left" : "right";
@@ -83,7 +85,8 @@ std::string PandaXml() {
         nm, s * 0.011, kRobotGeomClass);
     xml << absl::StrFormat(
         "<geom name=\"robot0_pad_%s\" type=\"box\" pos=\"0 %.4f 0.042\" size=\"0.009 0.002 0.012\" rgba=\"0.1 0.1 0.1 "
-        "1\" friction=\"2 0.05 0.001\" condim=\"4\" solref=\"0.01 1\" solimp=\"0.95 0.99 0.001\" %s/>\n",
+        "1\" friction=\"2 0.05 0.001\" condim=\"4\" solref=\"0.004 1\" solimp=\"0.99 0.999 0.001\" solmix=\"1000\" "
+        "%s/>\n",
         nm, s * 0.002, kRobotGeomClass);
     xml << "</body>\n";
   }
@@ -155,11 +158,23 @@ std::string CoffeeXml() {
          "damping=\"0.005\"/>\n";
   xml << Box("coffee_lid_geom", 0, 0.044, 0, 0.034, 0.044, 0.0095, "0.35 0.35 0.45 1", machine_physics);
   xml << "</body>\n</body>\n";
+  // The pod: a visual cylinder that carries the mass, and a 12-sided prism of six boxes for
+  // contacts (MuJoCo 2.2's cylinder contacts with boxes penetrate by millimetres, so the pod
+  // slipped out of the fingers and sank into the holder floor).
+  xml << "<body name=\"coffee_pod\" pos=\"0 0 1\"><freejoint name=\"coffee_pod_joint\"/>\n";
   xml << absl::StrFormat(
-      "<body name=\"coffee_pod\" pos=\"0 0 1\"><freejoint name=\"coffee_pod_joint\"/>\n<geom name=\"coffee_pod_geom\" "
-      "type=\"cylinder\" size=\"%.4f %.4f\" rgba=\"0.8 0.55 0.2 1\" density=\"100\" friction=\"1 0.005 0.0001\" "
-      "solref=\"0.02 1\" solimp=\"0.9 0.95 0.001\" condim=\"4\" contype=\"1\" conaffinity=\"3\"/></body>\n",
+      "<geom name=\"coffee_pod_geom\" type=\"cylinder\" size=\"%.4f %.4f\" rgba=\"0.8 0.55 0.2 1\" density=\"100\" "
+      "contype=\"0\" conaffinity=\"0\"/>\n",
       kCoffeePodRadius_m, kCoffeePodHalfHeight_m);
+  const double pod_r_in = kCoffeePodRadius_m * std::cos(M_PI / 12), half_edge = kCoffeePodRadius_m * std::sin(M_PI / 12);
+  for (int k = 0; k < 6; ++k) {
+    xml << absl::StrFormat(
+        "<geom name=\"coffee_pod_col%d\" type=\"box\" size=\"%.5f %.5f %.5f\" euler=\"0 0 %.5f\" rgba=\"0.8 0.55 0.2 "
+        "0\" group=\"3\" density=\"0\" friction=\"1 0.005 0.0001\" solref=\"0.02 1\" solimp=\"0.9 0.95 0.001\" "
+        "condim=\"4\" contype=\"1\" conaffinity=\"3\"/>\n",
+        k, pod_r_in, half_edge, kCoffeePodHalfHeight_m, k * M_PI / 6);
+  }
+  xml << "</body>\n";
   return xml.str();
 }
 

@@ -72,9 +72,8 @@ Eigen::Vector3d CoffeeHolderCenter_W(const Pose& X_W_machine) { return Transform
 Eigen::Vector3d TripodRingCenter_W(const Pose& X_W_tripod) { return Transform(X_W_tripod, kTripodRingCenter_m); }
 Eigen::Vector3d NeedleShaftCenter_W(const Pose& X_W_needle) { return Transform(X_W_needle, kNeedleShaftCenter_m); }
 
-// MuJoCo 2.2's cylinder-box contact lets the resting pod sink about 3 mm into the holder floor,
-// so "at or above the floor" allows 5 mm (see docs/deviations.md).
-constexpr double kSeatTolerance_m = 0.005;
+// "At or above the floor", allowing for soft-contact penetration.
+constexpr double kSeatTolerance_m = 0.002;
 
 bool CoffeePodSeated(const SceneQuery& s) {
   const Pose machine = s.ObjectPose_W("coffee_machine"), pod = s.ObjectPose_W("coffee_pod");

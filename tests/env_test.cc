@@ -1,0 +1,208 @@
+#include "core/sim/env.h"
+
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <limits>
+
+#include "core/sim/expert.h"
+
+namespace flare::sim {
+namespace {
+
+using ::testing::HasSubstr;
+
+std::unique_ptr<Env> MakeEnv(const std::string& task, EnvOptions opts = {}) {
+  auto spec = LoadTaskSpec(DefaultTaskConfigDir(), task);
+  EXPECT_TRUE(spec.ok()) << spec.status();
+  auto env = Env::Create(*spec, opts);
+  EXPECT_TRUE(env.ok()) << env.status();
+  return std::move(*env);
+}
+
+constexpr Action kHold = {0, 0, 0, 0, 0, 0, -1};
+
+TEST(EnvTest, EveryTaskLoadsStepsAndObserves) {
+  for (const char* task : {"stack_d0", "stack_d1", "stack_three_d0", "stack_three_d1", "coffee_d0", "coffee_d1",
+                           "threading_d0", "three_piece_assembly_d0", "three_piece_assembly_d1"}) {
+    auto env = MakeEnv(task);
+    ASSERT_TRUE(env->Reset(7).ok()) << task;
+    for (int t = 0; t < 3; ++t) ASSERT_TRUE(env->Step(kHold).ok()) << task;
+    const Observation obs = env->Observe(false);
+    EXPECT_EQ(obs.step, 3) << task;
+    EXPECT_NEAR(obs.time_s, 3 * kControlPeriod_s, 1e-9) << task;
+    EXPECT_EQ(obs.low_dim.at("robot0_eef_pos").size(), 3u);
+    EXPECT_EQ(obs.low_dim.at("robot0_eef_quat").size(), 4u);
+    EXPECT_EQ(obs.low_dim.at("robot0_joint_pos").size(), 7u);
+    EXPECT_EQ(obs.low_dim.at("object").size(), 7 * env->ObjectNames().size()) << task;
+    EXPECT_FALSE(env->Success()) << task << " must not start solved";
+    // Objects rest on the table after the reset settles them.
+    for (const auto& name : env->ObjectNames()) EXPECT_GT(env->ObjectPose_W(name).p.z(), 0.79) << task << " " << name;
+  }
+}
+
+TEST(EnvTest, RejectsNanActionNamingTheComponent) {
+  auto env = MakeEnv("stack_d0");
+  Action a = kHold;
+  a[2] = std::numeric_limits<double>::quiet_NaN();
+  auto r = env->Step(a);
+  EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(r.status().message(), HasSubstr("action[2] is NaN"));
+  EXPECT_EQ(env->step_count(), 0) << "a rejected action must not advance the simulation";
+}
+
+TEST(EnvTest, RejectsInfiniteAndOutOfRangeActions) {
+  auto env = MakeEnv("stack_d0");
+  Action a = kHold;
+  a[0] = std::numeric_limits<double>::infinity();
+  EXPECT_THAT(env->Step(a).status().message(), HasSubstr("action[0] is infinite"));
+  a[0] = 1.5;
+  auto r = env->Step(a);
+  EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(r.status().message(), HasSubstr("outside [-1, 1]"));
+}
+
+TEST(EnvTest, MjcfThatDoesNotLoadReportsMujocosMessage) {
+  auto spec = LoadTaskSpec(DefaultTaskConfigDir(), "stack_d0");
+  EnvOptions opts;
+  opts.model_xml_override = "<mujoco><worldbody><geom type='sphere' size='-1'/></worldbody></mujoco>";
+  auto env = Env::Create(*spec, opts);
+  EXPECT_EQ(env.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(env.status().message(), HasSubstr("MJCF does not load"));
+}
+
+TEST(EnvTest, SameSeedSameSceneDifferentSeedDifferentScene) {
+  auto env = MakeEnv("stack_d1");
+  ASSERT_TRUE(env->Reset(11).ok());
+  const std::vector<double> a = env->GetState();
+  ASSERT_TRUE(env->Reset(12).ok());
+  const std::vector<double> b = env->GetState();
+  ASSERT_TRUE(env->Reset(11).ok());
+  EXPECT_EQ(env->GetState(), a);
+  EXPECT_NE(a, b);
+}
+
+TEST(EnvTest, RestoringAStateReplaysBitForBit) {
+  for (const char* task : {"stack_three_d0", "coffee_d0"}) {
+    auto env = MakeEnv(task);
+    ASSERT_TRUE(env->Reset(5).ok());
+    auto expert = ScriptedExpert::Create(env->spec(), 5);
+    for (int t = 0; t < 30; ++t) ASSERT_TRUE(env->Step((*expert)->Act(*env)).ok());
+    const std::vector<double> saved = env->GetState();
+    std::vector<Action> actions;
+    std::vector<std::vector<double>> states;
+    for (int t = 0; t < 40; ++t) {
+      actions.push_back((*expert)->Act(*env));
+      ASSERT_TRUE(env->Step(actions.back()).ok());
+      states.push_back(env->GetState());
+    }
+    ASSERT_TRUE(env->SetState(saved).ok());
+    EXPECT_EQ(env->GetState(), saved) << task << ": GetState right after SetState must return it unchanged";
+    for (size_t t = 0; t < actions.size(); ++t) {
+      ASSERT_TRUE(env->Step(actions[t]).ok());
+      ASSERT_EQ(env->GetState(), states[t]) << task << ": diverged at replay step " << t;
+    }
+  }
+}
+
+TEST(EnvTest, StateOfWrongSizeIsRejected) {
+  auto env = MakeEnv("stack_d0");
+  std::vector<double> st = env->GetState();
+  st.pop_back();
+  const absl::Status s = env->SetState(st);
+  EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(s.message(), HasSubstr("expected " + std::to_string(env->StateSize())));
+  st.push_back(std::nan(""));
+  EXPECT_THAT(env->SetState(st).message(), HasSubstr("is not finite"));
+}
+
+TEST(EnvTest, ZeroActionHoldsTheEndEffector) {
+  auto env = MakeEnv("stack_d0");
+  const Pose start = env->EefPose_W();
+  for (int t = 0; t < 20; ++t) ASSERT_TRUE(env->Step(kHold).ok());
+  EXPECT_LT((env->EefPose_W().p - start.p).norm(), 0.002);
+}
+
+TEST(EnvTest, PositiveXActionMovesTheEndEffectorAlongX) {
+  auto env = MakeEnv("stack_d0");
+  const Pose start = env->EefPose_W();
+  for (int t = 0; t < 5; ++t) ASSERT_TRUE(env->Step({1, 0, 0, 0, 0, 0, -1}).ok());
+  const Eigen::Vector3d d = env->EefPose_W().p - start.p;
+  EXPECT_GT(d.x(), 0.08);        // up to 0.05 m per step commanded
+  EXPECT_LT(d.x(), 0.25 + 1e-9);
+  EXPECT_LT(std::hypot(d.y(), d.z()), 0.2 * d.x());
+}
+
+TEST(EnvTest, RendersBothCamerasAndRejectsBadCameraOrSize) {
+  auto env = MakeEnv("stack_d0");
+  for (const char* cam : {"agentview", "robot0_eye_in_hand"}) {
+    auto img = env->Render(cam, 84, 84);
+    ASSERT_TRUE(img.ok()) << img.status();
+    EXPECT_EQ(img->rgb.size(), 84u * 84u * 3u);
+    int distinct = 0;
+    for (size_t i = 3; i < img->rgb.size(); i += 3) distinct += img->rgb[i] != img->rgb[0];
+    EXPECT_GT(distinct, 100) << cam << " rendered a flat image";
+  }
+  EXPECT_EQ(env->Render("nope", 84, 84).status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(env->Render("agentview", 5000, 84).status().code(), absl::StatusCode::kInvalidArgument);
+}
+
+TEST(EnvTest, ObservationWithImagesCarriesBothCameras) {
+  EnvOptions opts;
+  opts.image_width_px = 32;
+  opts.image_height_px = 24;
+  auto env = MakeEnv("coffee_d0", opts);
+  const Observation obs = env->Observe(true);
+  ASSERT_EQ(obs.images.count("agentview_image"), 1u);
+  ASSERT_EQ(obs.images.count("robot0_eye_in_hand_image"), 1u);
+  EXPECT_EQ(obs.images.at("agentview_image").width_px, 32);
+  EXPECT_EQ(obs.images.at("agentview_image").height_px, 24);
+}
+
+TEST(EnvTest, ToppleFaultRaisesThePodPredicate) {
+  auto env = MakeEnv("coffee_d0");
+  EXPECT_FALSE(env->OodPredicates().at("pod_toppled"));
+  ASSERT_TRUE(env->InjectFault({FaultKind::kToppleObject, "coffee_pod", 0.0, 3}).ok());
+  for (int t = 0; t < 10; ++t) ASSERT_TRUE(env->Step(kHold).ok());
+  EXPECT_TRUE(env->OodPredicates().at("pod_toppled"));
+}
+
+TEST(EnvTest, DisplaceFaultMovesTheObjectByTheMagnitude) {
+  auto env = MakeEnv("stack_d0");
+  const Eigen::Vector3d before = env->ObjectPose_W("cubeB").p;
+  ASSERT_TRUE(env->InjectFault({FaultKind::kDisplaceObject, "cubeB", 0.1, 4}).ok());
+  const Eigen::Vector3d after = env->ObjectPose_W("cubeB").p;
+  EXPECT_NEAR(std::hypot(after.x() - before.x(), after.y() - before.y()), 0.1, 1e-6);
+}
+
+TEST(EnvTest, FaultOnUnknownObjectIsNotFound) {
+  auto env = MakeEnv("stack_d0");
+  const absl::Status s = env->InjectFault({FaultKind::kToppleObject, "teapot", 0.0, 1});
+  EXPECT_EQ(s.code(), absl::StatusCode::kNotFound);
+  EXPECT_THAT(s.message(), HasSubstr("unknown object 'teapot'"));
+}
+
+TEST(EnvTest, PushFaultMovesTheArm) {
+  auto env = MakeEnv("stack_d0");
+  const Pose before = env->EefPose_W();
+  ASSERT_TRUE(env->InjectFault({FaultKind::kPushArm, "", 0.1, 9}).ok());
+  EXPECT_GT((env->EefPose_W().p - before.p).norm(), 0.05);
+}
+
+TEST(EnvTest, DropFaultReleasesAHeldObject) {
+  auto env = MakeEnv("stack_d0");
+  ASSERT_TRUE(env->Reset(2).ok());
+  auto expert = ScriptedExpert::Create(env->spec(), 2);
+  int t = 0;
+  for (; t < 200 && !(env->IsGrasping("cubeA") && (*expert)->PhaseName().rfind("carry", 0) == 0); ++t) {
+    ASSERT_TRUE(env->Step((*expert)->Act(*env)).ok());
+  }
+  ASSERT_TRUE(env->IsGrasping("cubeA")) << "the expert should be carrying cube A by now";
+  ASSERT_TRUE(env->InjectFault({FaultKind::kDropObject, "", 0.0, 0}).ok());
+  for (int k = 0; k < 6; ++k) ASSERT_TRUE(env->Step({0, 0, 0, 0, 0, 0, 1}).ok());  // asks to keep it closed
+  EXPECT_FALSE(env->IsGrasping("cubeA"));
+}
+
+}  // namespace
+}  // namespace flare::sim

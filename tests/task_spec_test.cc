@@ -1,0 +1,86 @@
+#include "core/sim/task_spec.h"
+
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
+namespace flare::sim {
+namespace {
+
+using ::testing::HasSubstr;
+
+constexpr const char* kValid = R"({
+  "id": "t", "kind": "stack", "instruction": "stack",
+  "placement": [{"object": "cubeA", "x_m": [-0.1, 0.1], "y_m": 0.0, "yaw_rad": [0, 1]}],
+  "subtasks": [{"object": "cubeA", "term_signal": "grasp"}, {"object": "cubeB"}]
+})";
+
+TEST(TaskSpecTest, ParsesAValidFile) {
+  auto spec = ParseTaskSpec(kValid, "t.json");
+  ASSERT_TRUE(spec.ok()) << spec.status();
+  EXPECT_EQ(spec->kind, TaskKind::kStack);
+  ASSERT_EQ(spec->placement.size(), 1u);
+  EXPECT_DOUBLE_EQ(spec->placement[0].x_min_m, -0.1);
+  EXPECT_DOUBLE_EQ(spec->placement[0].y_min_m, 0.0);
+  EXPECT_DOUBLE_EQ(spec->placement[0].y_max_m, 0.0);
+  EXPECT_EQ(spec->horizon_steps, 500);
+}
+
+TEST(TaskSpecTest, RejectsBrokenJson) {
+  auto spec = ParseTaskSpec("{ not json", "bad.json");
+  EXPECT_EQ(spec.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(spec.status().message(), HasSubstr("bad.json: not valid JSON"));
+}
+
+TEST(TaskSpecTest, RejectsUnknownKindNamingTheField) {
+  std::string text = kValid;
+  text.replace(text.find("\"stack\""), 7, "\"juggle\"");
+  auto spec = ParseTaskSpec(text, "t.json");
+  EXPECT_EQ(spec.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(spec.status().message(), HasSubstr("field 'kind': unknown kind 'juggle'"));
+}
+
+TEST(TaskSpecTest, RejectsInvertedRange) {
+  std::string text = kValid;
+  text.replace(text.find("[-0.1, 0.1]"), 11, "[0.1, -0.1]");
+  auto spec = ParseTaskSpec(text, "t.json");
+  EXPECT_EQ(spec.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(spec.status().message(), HasSubstr("placement[cubeA].x_m"));
+}
+
+TEST(TaskSpecTest, RejectsPlacementOffTheTable) {
+  std::string text = kValid;
+  text.replace(text.find("[-0.1, 0.1]"), 11, "[-0.1, 0.9]");
+  auto spec = ParseTaskSpec(text, "t.json");
+  EXPECT_EQ(spec.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(spec.status().message(), HasSubstr("0.8 x 0.8 m table"));
+}
+
+TEST(TaskSpecTest, RejectsMissingTerminationSignalBeforeTheLastSubtask) {
+  std::string text = kValid;
+  text.replace(text.find(", \"term_signal\": \"grasp\""), 24, "");
+  auto spec = ParseTaskSpec(text, "t.json");
+  EXPECT_EQ(spec.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(spec.status().message(), HasSubstr("subtasks[0].term_signal"));
+}
+
+TEST(TaskSpecTest, UnknownTaskIsNotFoundAndListsKnownIds) {
+  auto spec = LoadTaskSpec(DefaultTaskConfigDir(), "no_such_task");
+  EXPECT_EQ(spec.status().code(), absl::StatusCode::kNotFound);
+  EXPECT_THAT(spec.status().message(), HasSubstr("unknown task 'no_such_task'"));
+  EXPECT_THAT(spec.status().message(), HasSubstr("stack_d0"));
+}
+
+TEST(TaskSpecTest, ShippedConfigsAreTheNineTasks) {
+  auto ids = ListTaskIds(DefaultTaskConfigDir());
+  ASSERT_TRUE(ids.ok());
+  EXPECT_THAT(*ids, ::testing::ElementsAre("coffee_d0", "coffee_d1", "stack_d0", "stack_d1", "stack_three_d0",
+                                           "stack_three_d1", "threading_d0", "three_piece_assembly_d0",
+                                           "three_piece_assembly_d1"));
+  for (const auto& id : *ids) {
+    auto spec = LoadTaskSpec(DefaultTaskConfigDir(), id);
+    EXPECT_TRUE(spec.ok()) << id << ": " << spec.status();
+  }
+}
+
+}  // namespace
+}  // namespace flare::sim
