@@ -59,21 +59,28 @@ int RunBench(const std::vector<std::string>& argv) {
       if (!env.Step(actions.back()).ok()) break;
     }
     const int n = static_cast<int>(actions.size());
-    // (a) control steps without rendering.
-    if (auto s = env.SetState(start); !s.ok()) return Fail(s);
-    auto t0 = Clock::now();
-    for (const auto& a : actions) (void)env.Step(a);
-    const double control_s = Seconds(t0, Clock::now());
-    // (b) the same number of bare physics steps from the same start state.
-    (void)env.SetState(start);
-    t0 = Clock::now();
-    env.StepPhysicsOnly(n * sim::kPhysicsStepsPerControl);
-    const double physics_s = Seconds(t0, Clock::now());
+    // (a) control steps without rendering (best of 3), logging the controls applied.
+    std::vector<double> controls;
+    double control_s = 1e9, physics_s = 1e9;
+    for (int rep = 0; rep < 3; ++rep) {
+      if (auto s = env.SetState(start); !s.ok()) return Fail(s);
+      controls.clear();
+      env.SetControlLog(&controls);
+      auto t0 = Clock::now();
+      for (const auto& a : actions) (void)env.Step(a);
+      control_s = std::min(control_s, Seconds(t0, Clock::now()));
+      env.SetControlLog(nullptr);
+      // (b) bare mj_step calls with the same controls from the same state: the same trajectory.
+      (void)env.SetState(start);
+      t0 = Clock::now();
+      env.ReplayPhysicsOnly(controls);
+      physics_s = std::min(physics_s, Seconds(t0, Clock::now()));
+    }
     // (c) control steps with both cameras rendered at 84 x 84 after each.
     (void)env.SetState(start);
     const int nr = std::min(n, *render_steps);
     double render_s = 0;
-    t0 = Clock::now();
+    auto t0 = Clock::now();
     for (int t = 0; t < nr; ++t) {
       (void)env.Step(actions[t]);
       auto r0 = Clock::now();

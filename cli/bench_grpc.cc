@@ -44,7 +44,7 @@ int RunGrpcStepBench(const std::string& task_id, int steps) {
   }
 
   // The same steps through flare-sim's service on loopback.
-  services::metrics::Registry registry;
+  metrics::Registry registry;
   auto service = services::SimServiceImpl::Create({}, registry);
   if (!service.ok()) {
     std::fprintf(stderr, "flare bench: %s\n", service.status().ToString().c_str());

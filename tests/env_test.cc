@@ -129,7 +129,9 @@ TEST(EnvTest, PositiveXActionMovesTheEndEffectorAlongX) {
   const Pose start = env->EefPose_W();
   for (int t = 0; t < 5; ++t) ASSERT_TRUE(env->Step({1, 0, 0, 0, 0, 0, -1}).ok());
   const Eigen::Vector3d d = env->EefPose_W().p - start.p;
-  EXPECT_GT(d.x(), 0.08);        // up to 0.05 m per step commanded
+  // Each step's goal is 0.05 m ahead of the current pose; with kp = 150 and critical damping the
+  // grip site settles near kp * 0.05 / kd = 0.31 m/s, about 15 mm per 50 ms step.
+  EXPECT_GT(d.x(), 0.03);
   EXPECT_LT(d.x(), 0.25 + 1e-9);
   EXPECT_LT(std::hypot(d.y(), d.z()), 0.2 * d.x());
 }

@@ -88,6 +88,7 @@ struct Env::Impl : public SceneQuery {
   std::map<std::string, Pose> initial_pose;
   int step_count = 0;
   int drop_steps_remaining = 0;  // a drop fault holds the gripper open for this many steps
+  std::vector<double>* control_log = nullptr;  // benchmark only
 
   // ---- SceneQuery -----------------------------------------------------------------------
   Pose ObjectPose_W(const std::string& object) const override {
@@ -141,6 +142,7 @@ struct Env::Impl : public SceneQuery {
     for (int i = 0; i < n; ++i) {
       mj_step1(m.get(), d.get());
       osc->ComputeTorques(m.get(), d.get());
+      if (control_log) control_log->insert(control_log->end(), d->ctrl, d->ctrl + m->nu);
       mj_step2(m.get(), d.get());
     }
     mj_forward(m.get(), d.get());
@@ -525,8 +527,16 @@ double Env::time_s() const { return impl_->d->time; }
 int Env::nq() const { return impl_->m->nq; }
 int Env::nv() const { return impl_->m->nv; }
 
-void Env::StepPhysicsOnly(int n) {
-  for (int i = 0; i < n; ++i) mj_step(impl_->m.get(), impl_->d.get());
+void Env::SetControlLog(std::vector<double>* log) { impl_->control_log = log; }
+
+void Env::ReplayPhysicsOnly(const std::vector<double>& control_log) {
+  mjModel* m = impl_->m.get();
+  mjData* d = impl_->d.get();
+  const size_t nu = m->nu;
+  for (size_t k = 0; k + nu <= control_log.size(); k += nu) {
+    std::copy(control_log.begin() + k, control_log.begin() + k + nu, d->ctrl);
+    mj_step(m, d);
+  }
 }
 
 }  // namespace flare::sim

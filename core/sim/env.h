@@ -74,8 +74,11 @@ class Env {
   int nq() const;
   int nv() const;
 
-  // Time of a bare physics step, for the benchmark (no controller): runs n mj_step calls.
-  void StepPhysicsOnly(int n);
+  // For the benchmark: while `log` is set, every physics substep appends the nu controls it
+  // applied; ReplayPhysicsOnly then runs bare mj_step calls with exactly those controls, so the
+  // controller's cost can be compared with physics on the same trajectory.
+  void SetControlLog(std::vector<double>* log);
+  void ReplayPhysicsOnly(const std::vector<double>& control_log);
 
  private:
   struct Impl;

@@ -17,6 +17,8 @@
 // every step.
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <memory>
 #include <random>
@@ -35,6 +37,7 @@ constexpr double kP2SeatAboveBase_m = 0.079;
 constexpr double kBaseTop_m = 0.019;  // above the base frame
 constexpr double kRidgeTop_m = 0.085;  // above piece_1's frame
 constexpr double kP2Bottom_m = 0.06;   // below piece_2's frame
+constexpr double kP2Top_m = 0.10;      // above piece_2's frame
 
 double WrapPi(double a) { return std::remainder(a, 2 * M_PI); }
 // The angle a + k * period nearest to ref.
@@ -51,16 +54,6 @@ Eigen::Quaterniond Down(double yaw) {
   return Eigen::Quaterniond(R).normalized();
 }
 
-// Hand yaw whose finger axis lies along the horizontal direction `axis_yaw` (mod pi): the one
-// nearest `ref`, unless that is more than 100 degrees from the neutral yaw (0), where the wrist
-// runs out of travel.
-double HandYawForFingerAxis(double axis_yaw, double ref) {
-  double y = WrapNear(axis_yaw + M_PI / 2, M_PI, ref);
-  y = WrapPi(y);
-  if (std::abs(y) > 100 * M_PI / 180) y = WrapPi(y + M_PI);
-  return y;
-}
-
 // Reach of the Panda (model_builder.cc's DH chain): the wrist point (link 6's origin) can be at
 // most 0.7194 m from the shoulder (joint 2), at q4 = -0.47. Beyond q4 = -0.47 lies a second,
 // stretched solution down to the q4 limit (-0.07, 0.705 m); an arm that ends up there cannot pull
@@ -68,6 +61,36 @@ double HandYawForFingerAxis(double axis_yaw, double ref) {
 // within 0.70 m, where only the bent solution exists.
 const Eigen::Vector3d kShoulder_W(kRobotBaseX_m, 0.0, kRobotBaseZ_m + 0.333);
 constexpr double kSiteToLink7_m = 0.1034 + 0.107;
+// Wrist travel. For a hand pointing down, hand yaw ~= heading of the arm (joint 1, toward the
+// hand) - q7 + pi/4, so q7's limits (+-2.897) allow hand yaws from 121 degrees below the heading
+// to 211 degrees above it. Outside that window the OSC turns the hand with joints 5 and 6
+// instead and the wrist folds up against its limits, so every yaw target stays inside it.
+double Heading(const Eigen::Vector3d& p) { return std::atan2(p.y(), p.x() - kRobotBaseX_m); }
+constexpr double kYawBelowHeading_rad = 116 * M_PI / 180, kYawAboveHeading_rad = 200 * M_PI / 180;
+bool YawFeasible(double hand_yaw, const Eigen::Vector3d& p) {
+  const double d = hand_yaw - Heading(p);
+  return d >= -kYawBelowHeading_rad && d <= kYawAboveHeading_rad;
+}
+// The current hand yaw, unwrapped into the wrist's window.
+double HandYawNow(const Pose& X_WE) {
+  const double mid = 0.5 * (kYawAboveHeading_rad - kYawBelowHeading_rad);
+  return Heading(X_WE.p) + WrapNear(YawOf(X_WE.q) - Heading(X_WE.p), 2 * M_PI, mid);
+}
+// Hand yaw (unwrapped) with the finger axis along `axis_yaw` (mod pi) at point p: the feasible one
+// nearest the current hand yaw.
+double HandYawForFingerAxis(double axis_yaw, const Pose& X_WE, const Eigen::Vector3d& p) {
+  const double now = HandYawNow(X_WE);
+  const double c0 = WrapNear(axis_yaw + M_PI / 2, M_PI, now);
+  double best = c0, best_cost = 1e9;
+  for (double c : {c0 - M_PI, c0, c0 + M_PI}) {
+    const double cost = std::abs(c - now) + (YawFeasible(c, p) ? 0.0 : 100.0);
+    if (cost < best_cost) {
+      best_cost = cost;
+      best = c;
+    }
+  }
+  return best;
+}
 constexpr double kWristOffset_m = 0.088;
 constexpr double kReachLimit_m = 0.700;  // wrist-to-shoulder, enforced on every target
 constexpr double kReachPlan_m = 0.690;   // what grasp poses are planned for
@@ -152,7 +175,11 @@ class AssemblyExpert : public ScriptedExpert {
       }
       ++steps_in_phase_;
       const Eigen::Vector3d e = X_WT.p - X_WE.p;
-      if (e.norm() < 0.03) {
+      // Piece_2 (1.4 kg) sags about 3 cm under the OSC's stiffness, so the window is wider than
+      // PhaseExpert's.
+      if (ph.gripper <= 0.0) {
+        integral_m_.setZero();  // nothing held, nothing to compensate
+      } else if (e.norm() < 0.06) {
         integral_m_ += 0.4 * e;
       } else {
         integral_m_ *= 0.8;
@@ -160,6 +187,9 @@ class AssemblyExpert : public ScriptedExpert {
       for (int i = 0; i < 3; ++i) integral_m_(i) = std::clamp(integral_m_(i), -0.08, 0.08);
       Pose X_WT_corrected = X_WT;
       X_WT_corrected.p += 0.5 * integral_m_;
+      if (std::getenv("TPA_DEBUG")) {
+        std::fprintf(stderr, "    [%s %d] T=(%.3f %.3f %.3f) E=(%.3f %.3f %.3f) I=(%.3f %.3f %.3f) erot=%.3f\n", ph.name.c_str(), steps_in_phase_, X_WT.p.x(), X_WT.p.y(), X_WT.p.z(), X_WE.p.x(), X_WE.p.y(), X_WE.p.z(), integral_m_.x(), integral_m_.y(), integral_m_.z(), e_rot);
+      }
       return ActionToward(X_WE, X_WT_corrected, ph.gripper, ph.gain * speed_);
     }
     return ActionToward(X_WE, X_WE, last_gripper_);
@@ -202,12 +232,13 @@ struct Memo {
   Pose X_OE;  // the hand in the held object's frame, as grasped
   Eigen::Vector3d grasp_p = Eigen::Vector3d::Zero();  // grip site at the grasp
   Eigen::Quaterniond grasp_q = Eigen::Quaterniond::Identity();  // orientation of the current pick
+  double grasp_yaw = 0;  // its hand yaw (unwrapped, see HandYawNow)
   double p1_goal_yaw = 0;     // piece_1's yaw in the base
   double lift_ref_z = 0;      // object height at the grasp
-  double rot_sign = 1;        // which way piece_1 turns when both ways are equally good
   int tries_1 = 0, tries_2 = 0, inserts_1 = 0, seats_2 = 0;
   double last_z = 0;
   int still_steps = 0;
+  bool centred = false;  // over the object during a descent
 };
 
 // Counts steps during which `object` has not moved down (for "has it come to rest" tests).
@@ -224,7 +255,7 @@ bool Settled(const Env& env, const std::string& object, Memo& m, double eps_m, i
 
 // Pick `object` from the top: approach high, hover, descend to `grasp_h` above its frame, close,
 // lift a little and check that it came along (else open and try again), then raise to lift_z.
-void AddPickPhases(std::vector<APhase>& plan, const std::string& object, double grasp_h, double lift_z,
+void AddPickPhases(std::vector<APhase>& plan, const std::string& object, double grasp_h, double top_h, double lift_z,
                    const Style& st, std::shared_ptr<Memo> m, std::function<double(const Env&)> choose_hand_yaw,
                    int* tries) {
   const double safe_z = kTableTop_m + 0.19;  // fingertips clear piece_2's top (table + 0.16)
@@ -238,16 +269,23 @@ void AddPickPhases(std::vector<APhase>& plan, const std::string& object, double 
                     if (dxy > 0.03) p.z() = std::max(hover.z(), safe_z);
                     return At(p, m->grasp_q);
                   },
-                  st.open, 0.01, 0.06, 0, 90, 1.0, [=](const Env& env) {
+                  st.open, 0.005, 0.05, 0, 90, 1.0, [=](const Env& env) {
                     const Pose X = env.ObjectPose_W(object);
-                    m->grasp_q = ReachableGrasp(X.p + Eigen::Vector3d(0, 0, grasp_h), choose_hand_yaw(env));
+                    m->grasp_yaw = choose_hand_yaw(env);
+                    m->grasp_q = ReachableGrasp(X.p + Eigen::Vector3d(0, 0, grasp_h), m->grasp_yaw);
                   }});
   plan.push_back({"descend_" + object,
                   [=](const Env& env) {
-                    const Pose X = env.ObjectPose_W(object);
-                    return At(X.p + Eigen::Vector3d(0, 0, grasp_h + st.grasp_dz_m), m->grasp_q);
+                    // Go below the object's top only while centred over it, so a finger never
+                    // lands on the top and shoves the object.
+                    const Pose X = env.ObjectPose_W(object), E = env.EefPose_W();
+                    const double off = std::hypot(X.p.x() - E.p.x(), X.p.y() - E.p.y());
+                    if (off < 0.004) m->centred = true;
+                    if (off > 0.007) m->centred = false;
+                    const double dz = m->centred ? grasp_h + st.grasp_dz_m : std::max(grasp_h, top_h + 0.03);
+                    return At(X.p + Eigen::Vector3d(0, 0, dz), m->grasp_q);
                   },
-                  st.open, 0.003, 0.04, 0, 50, 0.8});
+                  st.open, 0.003, 0.04, 0, 50, 0.8, [=](const Env&) { m->centred = false; }});
   plan.push_back({"close_" + object,
                   [=](const Env& env) {
                     const Pose X = env.ObjectPose_W(object);
@@ -294,21 +332,14 @@ void AddRegrasp(std::vector<APhase>& plan, const std::string& object, const Styl
 
 std::unique_ptr<ScriptedExpert> MakeThreePieceExpert(const Style& st) {
   auto m = std::make_shared<Memo>();
-  {
-    // Extra per-episode variation drawn from the style (which way piece_1 turns on a tie).
-    uint64_t bits;
-    std::memcpy(&bits, &st.speed, sizeof bits);
-    std::mt19937_64 rng(bits ^ 0x9E3779B97F4A7C15ULL);
-    m->rot_sign = (rng() & 1) ? 1.0 : -1.0;
-  }
   std::vector<APhase> plan;
   const double table = kTableTop_m;
 
   // ---- Piece 1: grasp the ridge, fingers across it (along local x). ----
-  AddPickPhases(plan, "piece_1", kP1GraspHeight_m, table + 0.25, st, m,
+  AddPickPhases(plan, "piece_1", kP1GraspHeight_m, kRidgeTop_m, table + 0.25, st, m,
                 [](const Env& env) {
                   const Pose X = env.ObjectPose_W("piece_1");
-                  return HandYawForFingerAxis(YawOf(X.q), YawOf(env.EefPose_W().q));
+                  return HandYawForFingerAxis(YawOf(X.q), env.EefPose_W(), X.p);
                 },
                 &m->tries_1);
   auto p1_goal = [](const Env& env) {
@@ -317,15 +348,20 @@ std::unique_ptr<ScriptedExpert> MakeThreePieceExpert(const Style& st) {
   };
   // Piece_1's yaw in the base: a multiple of 90 degrees from the base's, chosen so that piece_2
   // (slot along its local x) then fits over the ridge (local y) without turning.
-  auto choose_p1_yaw = [m](const Env& env) {
+  auto choose_p1_yaw = [m, p1_goal](const Env& env) {
     const double base_yaw = YawOf(env.ObjectPose_W("base").q);
     const double p1 = YawOf(env.ObjectPose_W("piece_1").q), p2 = YawOf(env.ObjectPose_W("piece_2").q);
     const double want = WrapNear(p2 - M_PI / 2, M_PI, p1);
     const double c0 = WrapNear(base_yaw, M_PI / 2, want);
+    const Eigen::Vector3d goal = p1_goal(env);
+    const double hand_now = HandYawNow(env.EefPose_W());
     double best = c0, best_cost = 1e9;
     for (double cand : {c0, c0 + M_PI, c0 - M_PI}) {
       const double turn = WrapPi(cand - p1);
-      const double cost = std::round(std::abs(turn) * 180 / M_PI) + (turn * m->rot_sign < 0 ? 0.5 : 0.0);
+      // Of two equal turns take the one that leaves the wrist (q7) further from its lower limit.
+      const double d = hand_now + turn - Heading(goal);
+      double cost = std::round(std::abs(turn) * 180 / M_PI) + (d < 0 ? 0.5 : 0.0);
+      if (!YawFeasible(hand_now + turn, goal)) cost += 1000;
       if (cost < best_cost) {
         best_cost = cost;
         best = p1 + turn;
@@ -381,7 +417,7 @@ std::unique_ptr<ScriptedExpert> MakeThreePieceExpert(const Style& st) {
                   }});
 
   // ---- Piece 2: grasp the top cube; its slot goes over the ridge. ----
-  AddPickPhases(plan, "piece_2", kP2GraspHeight_m, table + 0.28, st, m,
+  AddPickPhases(plan, "piece_2", kP2GraspHeight_m, kP2Top_m, table + 0.28, st, m,
                 [](const Env& env) {
                   // The top cube is square. Close across the slot when that grasp is within reach:
                   // the block then swings (elastically, about the finger axis) along the slot,
@@ -389,10 +425,9 @@ std::unique_ptr<ScriptedExpert> MakeThreePieceExpert(const Style& st) {
                   const Pose X = env.ObjectPose_W("piece_2");
                   const double yaw = YawOf(X.q);
                   const Eigen::Vector3d p = X.p + Eigen::Vector3d(0, 0, kP2GraspHeight_m);
-                  const double ref = YawOf(env.EefPose_W().q);
-                  const double across = HandYawForFingerAxis(yaw + M_PI / 2, ref);
+                  const double across = HandYawForFingerAxis(yaw + M_PI / 2, env.EefPose_W(), X.p);
                   if (WristDistance(At(p, Down(across))) <= kReachPlan_m) return across;
-                  return HandYawForFingerAxis(yaw, ref);
+                  return HandYawForFingerAxis(yaw, env.EefPose_W(), X.p);
                 },
                 &m->tries_2);
   auto p2_goal = [](const Env& env) {
