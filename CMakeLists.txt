@@ -89,18 +89,14 @@ target_link_libraries(flare-sim PRIVATE flare_sim_service absl::flags absl::flag
 # ---- CLI ---------------------------------------------------------------------------------
 add_executable(flare cli/main.cc cli/demos.cc cli/bench.cc cli/bench_grpc.cc)
 target_link_libraries(flare PRIVATE flare_sim flare_data flare_sim_service)
-if(EXISTS /tmp/tune/tune.cc) # DEVTEMP
-  add_executable(tune /tmp/tune/tune.cc) # DEVTEMP
-  target_link_libraries(tune PRIVATE flare_sim) # DEVTEMP
-endif() # DEVTEMP
+# Developer tool for tuning the scripted experts (see its header).
+add_executable(flare_expert_probe tests/tools/expert_probe.cc)
+target_link_libraries(flare_expert_probe PRIVATE flare_sim)
 
 # ---- tests -------------------------------------------------------------------------------
 enable_testing()
 include(GoogleTest)
 function(flare_test name)
-  if(NOT EXISTS ${CMAKE_SOURCE_DIR}/tests/${name}.cc)  # DEVTEMP
-    return()
-  endif()
   add_executable(${name} tests/${name}.cc)
   target_link_libraries(${name} PRIVATE ${ARGN} GTest::gtest_main GTest::gmock)
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 900)
