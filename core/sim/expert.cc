@@ -49,6 +49,13 @@ class PhaseExpert : public ScriptedExpert {
       const double e_rot = AngleBetween(X_WE.q, X_WT.q);
       const bool reached = e_pos < ph.pos_tol_m && e_rot < ph.rot_tol_rad;
       if ((reached && steps_in_phase_ >= ph.min_steps) || steps_in_phase_ >= ph.max_steps) {
+        if (ph.verify && ph.retry_from >= 0 && !ph.verify(env) && regrasps_ < kMaxRegrasps) {
+          ++regrasps_;
+          index_ = static_cast<size_t>(ph.retry_from);
+          entered_ = false;
+          integral_m_.setZero();
+          continue;
+        }
         ++index_;
         entered_ = false;
         continue;
@@ -227,6 +234,19 @@ double NearestSymmetricYaw(double reference, double offset, double period, doubl
   const double base = reference + offset;
   const double k = std::round((current - base) / period);
   return base + k * period;
+}
+
+void AddVerify(std::vector<Phase>& plan, const std::string& retry_phase, std::function<bool(const Env&)> ok) {
+  int target = -1;
+  for (int i = static_cast<int>(plan.size()) - 1; i >= 0; --i) {
+    if (plan[i].name == retry_phase) {
+      target = i;
+      break;
+    }
+  }
+  Phase& last = plan.back();
+  last.verify = std::move(ok);
+  last.retry_from = target;
 }
 
 Action ActionToward(const Pose& X_WE, const Pose& X_WT, double gripper, double gain) {

@@ -177,9 +177,9 @@ class AssemblyExpert : public ScriptedExpert {
       const Eigen::Vector3d e = X_WT.p - X_WE.p;
       // Piece_2 (1.4 kg) sags about 3 cm under the OSC's stiffness, so the window is wider than
       // PhaseExpert's.
-      if (ph.gripper <= 0.0) {
-        integral_m_.setZero();  // nothing held, nothing to compensate
-      } else if (e.norm() < 0.06) {
+      // With nothing held the integral only trims the last millimetres (posture bias); with a
+      // load it also takes up the sag.
+      if (e.norm() < (ph.gripper > 0.0 ? 0.06 : 0.01)) {
         integral_m_ += 0.4 * e;
       } else {
         integral_m_ *= 0.8;
@@ -255,7 +255,8 @@ bool Settled(const Env& env, const std::string& object, Memo& m, double eps_m, i
 
 // Pick `object` from the top: approach high, hover, descend to `grasp_h` above its frame, close,
 // lift a little and check that it came along (else open and try again), then raise to lift_z.
-void AddPickPhases(std::vector<APhase>& plan, const std::string& object, double grasp_h, double top_h, double lift_z,
+void AddPickPhases(std::vector<APhase>& plan, const std::string& object, double grasp_h, double top_h,
+                   double finger_room, double pad_room, double lift_z,
                    const Style& st, std::shared_ptr<Memo> m, std::function<double(const Env&)> choose_hand_yaw,
                    int* tries) {
   const double safe_z = kTableTop_m + 0.19;  // fingertips clear piece_2's top (table + 0.16)
@@ -276,16 +277,26 @@ void AddPickPhases(std::vector<APhase>& plan, const std::string& object, double 
                   }});
   plan.push_back({"descend_" + object,
                   [=](const Env& env) {
-                    // Go below the object's top only while centred over it, so a finger never
-                    // lands on the top and shoves the object.
+                    // Go below the object's top only while centred over it (across the fingers;
+                    // the pads' width direction has more room), so a finger never lands on the
+                    // top and shoves the object.
                     const Pose X = env.ObjectPose_W(object), E = env.EefPose_W();
-                    const double off = std::hypot(X.p.x() - E.p.x(), X.p.y() - E.p.y());
-                    if (off < 0.004) m->centred = true;
-                    if (off > 0.007) m->centred = false;
-                    const double dz = m->centred ? grasp_h + st.grasp_dz_m : std::max(grasp_h, top_h + 0.03);
+                    const Eigen::Vector3d d = X.p - E.p;
+                    const double e_fingers = std::abs(d.dot(m->grasp_q * Eigen::Vector3d::UnitY()));
+                    const double e_pads = std::abs(d.dot(m->grasp_q * Eigen::Vector3d::UnitX()));
+                    if (e_fingers < 0.6 * finger_room && e_pads < 0.6 * pad_room) m->centred = true;
+                    if (e_fingers > finger_room || e_pads > pad_room) m->centred = false;
+                    const double clear = X.p.z() + top_h + 0.02;
+                    const double dz = m->centred ? grasp_h + st.grasp_dz_m : std::max(clear, E.p.z()) - X.p.z();
                     return At(X.p + Eigen::Vector3d(0, 0, dz), m->grasp_q);
                   },
-                  st.open, 0.003, 0.04, 0, 50, 0.8, [=](const Env&) { m->centred = false; }});
+                  // Done only at the grasp height (holding above the top is no arrival).
+                  st.open, -1.0, 0.04, 0, 50, 0.8, [=](const Env&) { m->centred = false; },
+                  [=](const Env& env, int) {
+                    const Pose X = env.ObjectPose_W(object), E = env.EefPose_W();
+                    const Eigen::Vector3d p = X.p + Eigen::Vector3d(0, 0, grasp_h + st.grasp_dz_m);
+                    return m->centred && (p - E.p).norm() < 0.003 && AngleBetween(E.q, m->grasp_q) < 0.04;
+                  }});
   plan.push_back({"close_" + object,
                   [=](const Env& env) {
                     const Pose X = env.ObjectPose_W(object);
@@ -302,7 +313,9 @@ void AddPickPhases(std::vector<APhase>& plan, const std::string& object, double 
                     m->X_OE = Compose(Inverse(env.ObjectPose_W(object)), env.EefPose_W());
                     m->grasp_p = env.EefPose_W().p;
                   },
-                  nullptr,
+                  [=](const Env& env, int) {
+                    return env.IsGrasping(object) && env.ObjectPose_W(object).p.z() > m->lift_ref_z + 0.03;
+                  },
                   [=](const Env& env, bool) -> std::string {
                     const bool ok = env.IsGrasping(object) && env.ObjectPose_W(object).p.z() > m->lift_ref_z + 0.025;
                     if (ok || *tries >= 3) return "";
@@ -330,13 +343,71 @@ void AddRegrasp(std::vector<APhase>& plan, const std::string& object, const Styl
 
 }  // namespace
 
+// Where a held piece goes: its frame's resting position and yaw, the height above that at which
+// it starts to engage (plate in the hole, slot over the ridge), and the directions in which it
+// must be aligned before it may go lower.
+struct Seat {
+  Eigen::Vector3d p_WO;
+  double yaw = 0;
+  double engage_m = 0;
+  Eigen::Vector3d across = Eigen::Vector3d::UnitX();  // tight direction (unit, horizontal)
+};
+struct SeatTolerance {
+  double across_m, along_m, yaw_rad;  // to start going down; 1.8 times these to stop again
+  double ref_below_m;                 // alignment is measured at this depth below the frame
+};
+
+// Lowers the held piece into its seat like a funnel: it descends only while it is aligned (and,
+// once engaged, keeps going); if it comes to rest short of the seat it is lifted clear, aligned
+// again and retried.
+void AddSeat(std::vector<APhase>& plan, const std::string& name, const std::string& object,
+             std::shared_ptr<Memo> m, std::function<Seat(const Env&)> seat, SeatTolerance tol, int* retries) {
+  auto aligned = std::make_shared<bool>(false);
+  plan.push_back(
+      {name,
+       [=](const Env& env) {
+         const Seat g = seat(env);
+         const Pose X = env.ObjectPose_W(object);
+         const Eigen::Vector3d ref = X.p + X.q * Eigen::Vector3d(0, 0, -tol.ref_below_m);
+         Eigen::Vector3d e = g.p_WO - ref;
+         e.z() = 0;
+         const Eigen::Vector3d along = Eigen::Vector3d::UnitZ().cross(g.across);
+         const double e_across = std::abs(e.dot(g.across)), e_along = std::abs(e.dot(along));
+         const double e_yaw = std::abs(WrapPi(YawOf(X.q) - g.yaw));
+         const bool engaged = X.p.z() < g.p_WO.z() + g.engage_m - 0.004;
+         if (e_across < tol.across_m && e_along < tol.along_m && e_yaw < tol.yaw_rad) *aligned = true;
+         if (!engaged && (e_across > 1.8 * tol.across_m || e_along > 1.8 * tol.along_m || e_yaw > 1.8 * tol.yaw_rad))
+           *aligned = false;
+         Eigen::Vector3d goal = X.p + e;  // moves the reference point over the seat
+         goal.z() = *aligned ? g.p_WO.z() - 0.006 : g.p_WO.z() + g.engage_m + 0.012;
+         return CarryLevel(env, object, m->X_OE, goal, g.yaw);
+       },
+       kClose, 0.002, 0.03, 0, 90, 0.6,
+       [=](const Env&) {
+         *aligned = false;
+         m->still_steps = 0;
+         m->last_z = 10;
+       },
+       [=](const Env& env, int steps) {
+         const double z = env.ObjectPose_W(object).p.z(), rest = seat(env).p_WO.z();
+         if (z < rest + 0.003) return true;
+         return *aligned && steps > 6 && Settled(env, object, *m, 0.0005, 5);
+       },
+       [=](const Env& env, bool) -> std::string {
+         const double z = env.ObjectPose_W(object).p.z(), rest = seat(env).p_WO.z();
+         if (z < rest + 0.008 || *retries >= 4) return "";
+         ++*retries;  // resting on the rim or the ridge: lift clear, align and try again
+         return name;
+       }});
+}
+
 std::unique_ptr<ScriptedExpert> MakeThreePieceExpert(const Style& st) {
   auto m = std::make_shared<Memo>();
   std::vector<APhase> plan;
   const double table = kTableTop_m;
 
   // ---- Piece 1: grasp the ridge, fingers across it (along local x). ----
-  AddPickPhases(plan, "piece_1", kP1GraspHeight_m, kRidgeTop_m, table + 0.25, st, m,
+  AddPickPhases(plan, "piece_1", kP1GraspHeight_m, kRidgeTop_m, 0.006, 0.015, table + 0.25, st, m,
                 [](const Env& env) {
                   const Pose X = env.ObjectPose_W("piece_1");
                   return HandYawForFingerAxis(YawOf(X.q), env.EefPose_W(), X.p);
@@ -373,7 +444,7 @@ std::unique_ptr<ScriptedExpert> MakeThreePieceExpert(const Style& st) {
   plan.push_back({"carry_piece_1",
                   [=](const Env& env) {
                     Eigen::Vector3d g = p1_goal(env);
-                    g.z() += 0.06;
+                    g.z() += 2 * kBaseTop_m + 0.012;
                     Pose X = CarryLevel(env, "piece_1", m->X_OE, g, m->p1_goal_yaw);
                     X.p.z() = std::max(X.p.z(), *travel1);
                     return X;
@@ -383,30 +454,16 @@ std::unique_ptr<ScriptedExpert> MakeThreePieceExpert(const Style& st) {
                     choose_p1_yaw(env);
                     *travel1 = env.EefPose_W().p.z();
                   }});
-  plan.push_back({"above_piece_1",
-                  [=](const Env& env) {
-                    Eigen::Vector3d g = p1_goal(env);
-                    g.z() += 0.045;
-                    return CarryLevel(env, "piece_1", m->X_OE, g, m->p1_goal_yaw);
-                  },
-                  kClose, 0.002, 0.025, 3, 60, 0.8});
-  plan.push_back({"insert_piece_1",
-                  [=](const Env& env) {
-                    Eigen::Vector3d g = p1_goal(env);
-                    g.z() -= 0.006;
-                    return CarryLevel(env, "piece_1", m->X_OE, g, m->p1_goal_yaw);
-                  },
-                  kClose, 0.002, 0.03, 3, 50, 0.5, [=](const Env&) { m->still_steps = 0; m->last_z = 10; },
-                  [=](const Env& env, int) {
-                    const double z = env.ObjectPose_W("piece_1").p.z();
-                    return z < p1_goal(env).z() + 0.003 || Settled(env, "piece_1", *m, 0.0005, 4);
-                  },
-                  [=](const Env& env, bool) -> std::string {
-                    const double z = env.ObjectPose_W("piece_1").p.z();
-                    if (z < p1_goal(env).z() + 0.006 || m->inserts_1 >= 3) return "";
-                    ++m->inserts_1;  // caught on the rim: lift and align again
-                    return "above_piece_1";
-                  }});
+  AddSeat(plan, "insert_piece_1", "piece_1", m,
+          [=](const Env& env) {
+            Seat g;
+            g.p_WO = p1_goal(env);
+            g.yaw = m->p1_goal_yaw;
+            g.engage_m = 2 * kBaseTop_m;  // the plate's bottom reaches the base's top
+            g.across = Horizontal(env.ObjectPose_W("base").q * Eigen::Vector3d::UnitX());
+            return g;
+          },
+          SeatTolerance{0.0025, 0.0025, 3.0 * M_PI / 180, 0.0}, &m->inserts_1);
   plan.push_back({"release_piece_1", [](const Env& env) { return env.EefPose_W(); }, st.open, 1.0, 10.0,
                   st.pause_steps + 2, st.pause_steps + 2});
   auto retreat1 = std::make_shared<Pose>();
@@ -417,7 +474,7 @@ std::unique_ptr<ScriptedExpert> MakeThreePieceExpert(const Style& st) {
                   }});
 
   // ---- Piece 2: grasp the top cube; its slot goes over the ridge. ----
-  AddPickPhases(plan, "piece_2", kP2GraspHeight_m, kP2Top_m, table + 0.28, st, m,
+  AddPickPhases(plan, "piece_2", kP2GraspHeight_m, kP2Top_m, 0.004, 0.006, table + 0.28, st, m,
                 [](const Env& env) {
                   // The top cube is square. Close across the slot when that grasp is within reach:
                   // the block then swings (elastically, about the finger axis) along the slot,
@@ -443,36 +500,23 @@ std::unique_ptr<ScriptedExpert> MakeThreePieceExpert(const Style& st) {
   plan.push_back({"carry_piece_2",
                   [=](const Env& env) {
                     Eigen::Vector3d g = p2_goal(env);
-                    g.z() = std::max(g.z(), env.ObjectPose_W("piece_1").p.z() + clear2) + 0.04;
+                    g.z() = std::max(g.z(), env.ObjectPose_W("piece_1").p.z() + clear2) + 0.012;
                     Pose X = CarryLevel(env, "piece_2", m->X_OE, g, p2_yaw(env));
                     X.p.z() = std::max(X.p.z(), *travel2);
                     return X;
                   },
                   kClose, 0.012, 0.08, 0, 120, 1.0, [=](const Env& env) { *travel2 = env.EefPose_W().p.z(); }});
-  plan.push_back({"above_piece_2",
-                  [=](const Env& env) {
-                    Eigen::Vector3d g = p2_goal(env);
-                    g.z() = env.ObjectPose_W("piece_1").p.z() + clear2 + 0.02;
-                    return CarryLevel(env, "piece_2", m->X_OE, g, p2_yaw(env));
-                  },
-                  kClose, 0.0015, 0.02, 4, 60, 0.8});
-  plan.push_back({"lower_piece_2",
-                  [=](const Env& env) {
-                    Eigen::Vector3d g = p2_goal(env);
-                    g.z() -= 0.006;
-                    return CarryLevel(env, "piece_2", m->X_OE, g, p2_yaw(env));
-                  },
-                  kClose, 0.002, 0.03, 3, 50, 0.5, [=](const Env&) { m->still_steps = 0; m->last_z = 10; },
-                  [=](const Env& env, int) {
-                    const double z = env.ObjectPose_W("piece_2").p.z();
-                    return z < p2_goal(env).z() + 0.003 || Settled(env, "piece_2", *m, 0.0005, 4);
-                  },
-                  [=](const Env& env, bool) -> std::string {
-                    const double z = env.ObjectPose_W("piece_2").p.z();
-                    if (z < p2_goal(env).z() + 0.008 || m->seats_2 >= 3) return "";
-                    ++m->seats_2;  // resting on the ridge: lift and align again
-                    return "above_piece_2";
-                  }});
+  AddSeat(plan, "lower_piece_2", "piece_2", m,
+          [=](const Env& env) {
+            const Pose p1 = env.ObjectPose_W("piece_1");
+            Seat g;
+            g.p_WO = p2_goal(env);
+            g.yaw = p2_yaw(env);
+            g.engage_m = p1.p.z() + clear2 - g.p_WO.z();  // the rows' bottom reaches the ridge's top
+            g.across = Horizontal(p1.q * Eigen::Vector3d::UnitX());
+            return g;
+          },
+          SeatTolerance{0.0012, 0.004, 1.5 * M_PI / 180, kP2Bottom_m}, &m->seats_2);
   plan.push_back({"release_piece_2", [](const Env& env) { return env.EefPose_W(); }, st.open, 1.0, 10.0,
                   st.pause_steps + 2, st.pause_steps + 2});
   auto retreat2 = std::make_shared<Pose>();

@@ -47,6 +47,17 @@ std::vector<Phase> CoffeePlan(const Style& style) {
              return PlaceGoal{p, 0.0};
            },
            0.08, st, 0.0015);
+  // Give the dropped pod time to settle, then check it: a pod left on the rim is picked up and
+  // put in again.
+  auto hold = std::make_shared<Pose>();
+  plan.push_back({"settle_pod", [=](const Env&) { return *hold; }, st.open, 1.0, 10.0, 8, 8, 1.0,
+                  [=](const Env& env) { *hold = env.EefPose_W(); }});
+  AddVerify(plan, "approach_coffee_pod", [](const Env& env) {
+    const Pose X_WM = env.ObjectPose_W("coffee_machine"), pod = env.ObjectPose_W("coffee_pod");
+    const Eigen::Vector3d holder = CoffeeHolderCenter_W(X_WM);
+    const double bottom_above_floor_m = pod.p.z() - kCoffeePodHalfHeight_m - (X_WM.p.z() + kCoffeeHolderFloorTop_m);
+    return std::hypot(pod.p.x() - holder.x(), pod.p.y() - holder.y()) < 0.006 && bottom_above_floor_m < 0.008;
+  });
   // Close the lid: from behind it, push it past upright, then press it down.
   // Over the open lid (its top edge is about 0.30 m up in the machine frame), then down behind it.
   plan.push_back({"lid_over", [](const Env& env) { return InMachineFrame(env, {0, 0.11, 0.37}); }, kClose, 0.015, 0.15,

@@ -30,7 +30,13 @@ struct Phase {
   // to phase `retry_from` (a fresh pick), at most kMaxRegrasps times per episode.
   std::string hold_object;
   int retry_from = -1;
+  // Checked when the phase ends: false sends the plan back to `retry_from` (same budget).
+  std::function<bool(const Env&)> verify;
 };
+
+// Adds a check that what the plan just did holds (for example the pod sits in its holder); if it
+// does not, the plan goes back to the phase named `retry_phase`.
+void AddVerify(std::vector<Phase>& plan, const std::string& retry_phase, std::function<bool(const Env&)> ok);
 
 inline constexpr int kMaxRegrasps = 2;
 

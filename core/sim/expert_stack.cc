@@ -20,6 +20,11 @@ std::vector<Phase> StackPlan(const TaskSpec& spec, const Style& st) {
              return PlaceGoal{env.ObjectPose_W("cubeB").p + Eigen::Vector3d(0, 0, 0.025 + 0.02 + 0.004), 0.0};
            },
            0.04, st);
+  // Cube A must rest on B before the next step; otherwise pick it again.
+  AddVerify(plan, "approach_cubeA", [](const Env& env) {
+    const Pose A = env.ObjectPose_W("cubeA"), B = env.ObjectPose_W("cubeB");
+    return A.p.z() > B.p.z() + 0.03 && std::hypot(A.p.x() - B.p.x(), A.p.y() - B.p.y()) < 0.02;
+  });
   if (spec.kind == TaskKind::kStackThree) {
     AddPick(plan, "cubeC", 0.0, top + 0.2, st, box_grasp("cubeC"));
     AddPlace(plan, "cubeC",

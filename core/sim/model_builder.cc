@@ -69,7 +69,9 @@ std::string PandaXml() {
   xml << "<camera name=\"robot0_eye_in_hand\" pos=\"0.05 0 0.02\" xyaxes=\"0 -1 0 1 0 0\" fovy=\"75\"/>\n";
   // Two fingers on slide joints; inner pad faces sit at y = +-q. The pads' contacts are stiff and
   // dominate the mix (solmix): with soft contacts a 40 N squeeze pushes the pads centimetres into a
-  // light object such as the 9 g coffee pod, which then slips out.
+  // light object such as the 9 g coffee pod, which then slips out. Being stiff they rest almost
+  // exactly on the surface, so contacts are reported within 1 mm (margin) but push only on
+  // penetration (gap): the grasp check sees a pad that touches.
   for (int side = 0; side < 2; ++side) {
     const double s = side == 0 ? 1.0 : -1.0;
     const char* nm = side == 0 ? "left" : "right";
@@ -86,7 +88,7 @@ std::string PandaXml() {
     xml << absl::StrFormat(
         "<geom name=\"robot0_pad_%s\" type=\"box\" pos=\"0 %.4f 0.042\" size=\"0.009 0.002 0.012\" rgba=\"0.1 0.1 0.1 "
         "1\" friction=\"2 0.05 0.001\" condim=\"4\" solref=\"0.004 1\" solimp=\"0.99 0.999 0.001\" solmix=\"1000\" "
-        "%s/>\n",
+        "margin=\"0.001\" gap=\"0.001\" %s/>\n",
         nm, s * 0.002, kRobotGeomClass);
     xml << "</body>\n";
   }
