@@ -122,3 +122,7 @@ set_tests_properties(dataset_h5py_test PROPERTIES ENVIRONMENT "FLARE_BIN=${CMAKE
 add_test(NAME flare_demos_cli_test
   COMMAND ${CMAKE_COMMAND} -E env FLARE_BIN=${CMAKE_BINARY_DIR}/bin
           bash ${CMAKE_SOURCE_DIR}/tests/cli/demos_cli_test.sh ${CMAKE_BINARY_DIR}/cli_test_out)
+add_test(NAME sim_server_py_test
+  COMMAND /usr/bin/python3 -m pytest -q ${CMAKE_SOURCE_DIR}/tests/python/test_sim_server.py
+  WORKING_DIRECTORY ${CMAKE_BINARY_DIR})
+set_tests_properties(sim_server_py_test PROPERTIES ENVIRONMENT "FLARE_BIN=${CMAKE_BINARY_DIR}/bin")

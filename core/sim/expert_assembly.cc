@@ -177,9 +177,9 @@ class AssemblyExpert : public ScriptedExpert {
       const Eigen::Vector3d e = X_WT.p - X_WE.p;
       // Piece_2 (1.4 kg) sags about 3 cm under the OSC's stiffness, so the window is wider than
       // PhaseExpert's.
-      // With nothing held the integral only trims the last millimetres (posture bias); with a
-      // load it also takes up the sag.
-      if (e.norm() < (ph.gripper > 0.0 ? 0.06 : 0.01)) {
+      if (ph.gripper <= 0.0) {
+        integral_m_.setZero();  // nothing held, nothing to compensate
+      } else if (e.norm() < 0.06) {
         integral_m_ += 0.4 * e;
       } else {
         integral_m_ *= 0.8;
@@ -286,8 +286,7 @@ void AddPickPhases(std::vector<APhase>& plan, const std::string& object, double 
                     const double e_pads = std::abs(d.dot(m->grasp_q * Eigen::Vector3d::UnitX()));
                     if (e_fingers < 0.6 * finger_room && e_pads < 0.6 * pad_room) m->centred = true;
                     if (e_fingers > finger_room || e_pads > pad_room) m->centred = false;
-                    const double clear = X.p.z() + top_h + 0.02;
-                    const double dz = m->centred ? grasp_h + st.grasp_dz_m : std::max(clear, E.p.z()) - X.p.z();
+                    const double dz = m->centred ? grasp_h + st.grasp_dz_m : top_h + 0.02;
                     return At(X.p + Eigen::Vector3d(0, 0, dz), m->grasp_q);
                   },
                   // Done only at the grasp height (holding above the top is no arrival).
@@ -295,7 +294,7 @@ void AddPickPhases(std::vector<APhase>& plan, const std::string& object, double 
                   [=](const Env& env, int) {
                     const Pose X = env.ObjectPose_W(object), E = env.EefPose_W();
                     const Eigen::Vector3d p = X.p + Eigen::Vector3d(0, 0, grasp_h + st.grasp_dz_m);
-                    return m->centred && (p - E.p).norm() < 0.003 && AngleBetween(E.q, m->grasp_q) < 0.04;
+                    return m->centred && std::abs(p.z() - E.p.z()) < 0.003 && AngleBetween(E.q, m->grasp_q) < 0.04;
                   }});
   plan.push_back({"close_" + object,
                   [=](const Env& env) {
