@@ -281,9 +281,10 @@ void AddPickPhases(std::vector<APhase>& plan, const std::string& object, double 
                     // the pads' width direction has more room), so a finger never lands on the
                     // top and shoves the object.
                     const Pose X = env.ObjectPose_W(object), E = env.EefPose_W();
-                    const Eigen::Vector3d d = X.p - E.p;
-                    const double e_fingers = std::abs(d.dot(m->grasp_q * Eigen::Vector3d::UnitY()));
-                    const double e_pads = std::abs(d.dot(m->grasp_q * Eigen::Vector3d::UnitX()));
+                    Eigen::Vector3d d = X.p - E.p;
+                    d.z() = 0;
+                    const double e_fingers = std::abs(d.dot(Horizontal(m->grasp_q * Eigen::Vector3d::UnitY())));
+                    const double e_pads = std::abs(d.dot(Horizontal(m->grasp_q * Eigen::Vector3d::UnitX())));
                     if (e_fingers < 0.6 * finger_room && e_pads < 0.6 * pad_room) m->centred = true;
                     if (e_fingers > finger_room || e_pads > pad_room) m->centred = false;
                     const double dz = m->centred ? grasp_h + st.grasp_dz_m : top_h + 0.02;

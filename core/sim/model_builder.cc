@@ -66,7 +66,7 @@ std::string PandaXml() {
   xml << "<geom type=\"box\" pos=\"0 0 0.03\" size=\"0.02 0.1 0.025\" rgba=\"0.9 0.9 0.9 1\" " << kRobotGeomClass
       << "/>\n";
   xml << "<site name=\"grip_site\" pos=\"0 0 0.1034\" size=\"0.004\" rgba=\"1 0 0 0.5\" group=\"3\"/>\n";
-  xml << "<camera name=\"robot0_eye_in_hand\" pos=\"0.05 0 0.02\" xyaxes=\"0 -1 0 1 0 0\" fovy=\"75\"/>\n";
+  xml << "<camera name=\"robot0_eye_in_hand\" pos=\"0.06 0 0.03\" xyaxes=\"0 1 0 1 0 0\" fovy=\"75\"/>\n";
   // Two fingers on slide joints; inner pad faces sit at y = +-q. The pads' contacts are stiff and
   // dominate the mix (solmix): with soft contacts a 40 N squeeze pushes the pads centimetres into a
   // light object such as the 9 g coffee pod, which then slips out. Being stiff they rest almost
@@ -282,14 +282,15 @@ BuiltModel BuildModel(const TaskSpec& spec) {
           "conaffinity=\"0\"/>\n",
           0.35 * sx, 0.35 * sy);
   xml << "</body>\n";
-  // Front camera looking at the table centre from +x; wider and higher for D1 stack variants.
+  // Front camera looking at the workspace from +x; further back for the D1 stack variants.
   const double s = spec.agentview_distance_scale;
-  const double ex = 0.9 * s, ez = 0.62 * s;
-  const double n = std::hypot(ex, ez);
-  const double fx = -ex / n, fz = -ez / n;  // forward, in the x-z plane
+  const double tx = -0.05, tz = kTableTop_m + 0.05;  // the point it looks at
+  const double ex = tx + 0.75 * s, ez = tz + 0.55 * s;
+  const double n = std::hypot(ex - tx, ez - tz);
+  const double fx = (tx - ex) / n, fz = (tz - ez) / n;  // forward, in the x-z plane
   xml << absl::StrFormat(
-      "<camera name=\"agentview\" pos=\"%.4f 0 %.4f\" xyaxes=\"0 1 0 %.5f 0 %.5f\" fovy=\"45\"/>\n", ex,
-      kTableTop_m + ez, fz, -fx);
+      "<camera name=\"agentview\" pos=\"%.4f 0 %.4f\" xyaxes=\"0 1 0 %.5f 0 %.5f\" fovy=\"45\"/>\n", ex, ez, fz,
+      -fx);
   xml << PandaXml();
   switch (spec.kind) {
     case TaskKind::kStack:
