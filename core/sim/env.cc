@@ -10,6 +10,7 @@
 #include <cstring>
 #include <mutex>
 #include <random>
+#include <set>
 #include <stdexcept>
 
 #include "absl/strings/str_cat.h"
@@ -106,9 +107,24 @@ struct Env::Impl : public SceneQuery {
   }
   int RootBody(int geom) const { return m->body_rootid[m->geom_bodyid[geom]]; }
   bool GeomOnObject(int geom, int body) const { return m->body_rootid[m->geom_bodyid[geom]] == body; }
+  // Root bodies each pad touched during the last control step. Stiff pad contacts rest almost
+  // exactly on the surface and flicker in and out of MuJoCo's contact list at equilibrium, so a
+  // grasp counts a pad that touched the object at any substep of the last step.
+  std::set<int> pad_touched[2];
+  void RecordPadContacts() {
+    for (int i = 0; i < d->ncon; ++i) {
+      const mjContact& c = d->contact[i];
+      for (int s = 0; s < 2; ++s) {
+        if (c.geom1 == pad_geom[s]) pad_touched[s].insert(RootBody(c.geom2));
+        if (c.geom2 == pad_geom[s]) pad_touched[s].insert(RootBody(c.geom1));
+      }
+    }
+  }
+
   bool IsGrasping(const std::string& object) const override {
     auto it = body_of.find(object);
     if (it == body_of.end()) return false;
+    if (pad_touched[0].count(it->second) && pad_touched[1].count(it->second)) return true;
     bool touch[2] = {false, false};
     for (int i = 0; i < d->ncon; ++i) {
       const mjContact& c = d->contact[i];
@@ -139,8 +155,11 @@ struct Env::Impl : public SceneQuery {
     for (int s = 0; s < 2; ++s) d->ctrl[finger_act[s]] = target;
   }
   void PhysicsSteps(int n) {
+    pad_touched[0].clear();
+    pad_touched[1].clear();
     for (int i = 0; i < n; ++i) {
       mj_step1(m.get(), d.get());
+      RecordPadContacts();
       osc->ComputeTorques(m.get(), d.get());
       if (control_log) control_log->insert(control_log->end(), d->ctrl, d->ctrl + m->nu);
       mj_step2(m.get(), d.get());
@@ -411,6 +430,8 @@ absl::Status Env::SetState(const std::vector<double>& st) {
   for (int i = 0; i < m->nu; ++i) d->ctrl[i] = st[k++];
   s.step_count = static_cast<int>(st[k++]);
   s.drop_steps_remaining = static_cast<int>(st[k++]);
+  s.pad_touched[0].clear();
+  s.pad_touched[1].clear();
   // mj_forward overwrites qacc_warmstart; restore it so the next step starts the solver exactly
   // where the original trajectory did (bit-exact continuation).
   std::vector<double> warmstart(d->qacc_warmstart, d->qacc_warmstart + m->nv);

@@ -30,8 +30,11 @@
 namespace flare::sim {
 namespace {
 
-constexpr double kP1GraspHeight_m = 0.042;  // grip site above piece_1's frame: on the ridge
-constexpr double kP2GraspHeight_m = 0.079;  // grip site above piece_2's frame: top cube
+// Grip heights keep both pads on the face of a single cube: where a pad straddles the seam
+// between two of a piece's cubes, MuJoCo's box-box contact can push it along the seam and let it
+// sink into the ridge (the grasp then holds nothing).
+constexpr double kP1GraspHeight_m = 0.066;  // grip site above piece_1's frame: the ridge's upper cube
+constexpr double kP2GraspHeight_m = 0.079;  // grip site above piece_2's frame: the top cube
 constexpr double kP1RestAboveTable_m = 0.017;
 constexpr double kP2SeatAboveBase_m = 0.079;
 constexpr double kBaseTop_m = 0.019;  // above the base frame
@@ -185,12 +188,14 @@ class AssemblyExpert : public ScriptedExpert {
         integral_m_ *= 0.8;
       }
       for (int i = 0; i < 3; ++i) integral_m_(i) = std::clamp(integral_m_(i), -0.08, 0.08);
-      Pose X_WT_corrected = X_WT;
-      X_WT_corrected.p += 0.5 * integral_m_;
       if (std::getenv("TPA_DEBUG")) {
         std::fprintf(stderr, "    [%s %d] T=(%.3f %.3f %.3f) E=(%.3f %.3f %.3f) I=(%.3f %.3f %.3f) erot=%.3f\n", ph.name.c_str(), steps_in_phase_, X_WT.p.x(), X_WT.p.y(), X_WT.p.z(), X_WE.p.x(), X_WE.p.y(), X_WE.p.z(), integral_m_.x(), integral_m_.y(), integral_m_.z(), e_rot);
       }
-      return ActionToward(X_WE, X_WT_corrected, ph.gripper, ph.gain * speed_);
+      // The integral's correction is added after the phase's gain: it stands for the load, which
+      // a slow phase has to carry as much as a fast one.
+      Action a = ActionToward(X_WE, X_WT, ph.gripper, ph.gain * speed_);
+      for (int i = 0; i < 3; ++i) a[i] = std::clamp(a[i] + 0.5 * integral_m_(i) / kActionPosScale_m, -1.0, 1.0);
+      return a;
     }
     return ActionToward(X_WE, X_WE, last_gripper_);
   }
@@ -407,7 +412,8 @@ std::unique_ptr<ScriptedExpert> MakeThreePieceExpert(const Style& st) {
   const double table = kTableTop_m;
 
   // ---- Piece 1: grasp the ridge, fingers across it (along local x). ----
-  AddPickPhases(plan, "piece_1", kP1GraspHeight_m, kRidgeTop_m, 0.006, 0.015, table + 0.25, st, m,
+  // Along the ridge the pads must stay on its middle cube (+-0.017) to keep off the seams.
+  AddPickPhases(plan, "piece_1", kP1GraspHeight_m, kRidgeTop_m, 0.006, 0.006, table + 0.25, st, m,
                 [](const Env& env) {
                   const Pose X = env.ObjectPose_W("piece_1");
                   return HandYawForFingerAxis(YawOf(X.q), env.EefPose_W(), X.p);

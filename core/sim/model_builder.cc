@@ -88,7 +88,7 @@ std::string PandaXml() {
     xml << absl::StrFormat(
         "<geom name=\"robot0_pad_%s\" type=\"box\" pos=\"0 %.4f 0.042\" size=\"0.009 0.002 0.012\" rgba=\"0.1 0.1 0.1 "
         "1\" friction=\"2 0.05 0.001\" condim=\"4\" solref=\"0.004 1\" solimp=\"0.99 0.999 0.001\" solmix=\"1000\" "
-        "margin=\"0.001\" gap=\"0.001\" %s/>\n",
+        "%s/>\n",
         nm, s * 0.002, kRobotGeomClass);
     xml << "</body>\n";
   }
