@@ -394,14 +394,19 @@ void AddSeat(std::vector<APhase>& plan, const std::string& name, const std::stri
          m->last_z = 10;
        },
        [=](const Env& env, int steps) {
-         const double z = env.ObjectPose_W(object).p.z(), rest = seat(env).p_WO.z();
-         if (z < rest + 0.003) return true;
-         return *aligned && steps > 6 && Settled(env, object, *m, 0.0005, 5);
+         const Seat g = seat(env);
+         const double z = env.ObjectPose_W(object).p.z();
+         if (z < g.p_WO.z() + 0.003) return true;
+         // Come to rest on something (rim, ridge, or deep enough to be seated)?
+         const bool settled = Settled(env, object, *m, 0.0005, 5);
+         return *aligned && steps > 6 && settled && z < g.p_WO.z() + g.engage_m + 0.006;
        },
        [=](const Env& env, bool) -> std::string {
          const double z = env.ObjectPose_W(object).p.z(), rest = seat(env).p_WO.z();
-         if (z < rest + 0.008 || *retries >= 4) return "";
-         ++*retries;  // resting on the rim or the ridge: lift clear, align and try again
+         if (z < rest + 0.008) return "";
+         // Resting on the rim or the ridge (or out of time in this phase): lift clear, align and
+         // try again. Never let go in the air.
+         ++*retries;
          return name;
        }});
 }

@@ -41,10 +41,14 @@ std::vector<Phase> CoffeePlan(const Style& style) {
   // Lower the pod partly into the holder (the fingertips stay above the rim) and let it drop in.
   AddPlace(plan, "coffee_pod",
            [](const Env& env) {
-             const Pose X_WM = env.ObjectPose_W("coffee_machine");
+             const Pose X_WM = env.ObjectPose_W("coffee_machine"), X_WP = env.ObjectPose_W("coffee_pod");
              Eigen::Vector3d p = CoffeeHolderCenter_W(X_WM);
              p.z() = X_WM.p.z() + 0.207;
-             return PlaceGoal{p, 0.0};
+             // Centre the pod's bottom, not its frame, over the holder: a pod hanging tilted in
+             // the fingers would otherwise land on the rim.
+             Eigen::Vector3d bottom_offset = X_WP.q * Eigen::Vector3d(0, 0, -kCoffeePodHalfHeight_m);
+             bottom_offset.z() = 0.0;
+             return PlaceGoal{p - bottom_offset, 0.0};
            },
            0.08, st, 0.0015);
   // Give the dropped pod time to settle, then check it: a pod left on the rim is picked up and
