@@ -96,7 +96,12 @@ class PhaseExpert : public ScriptedExpert {
 Style DrawStyle(std::mt19937_64& rng) {
   std::uniform_real_distribution<double> speed(0.75, 1.0), hover(0.06, 0.10), dz(-0.003, 0.003);
   std::uniform_int_distribution<int> pause(3, 6);
-  return {-0.4, speed(rng), hover(rng), pause(rng), dz(rng)};
+  Style st;
+  st.speed = speed(rng);
+  st.hover_m = hover(rng);
+  st.pause_steps = pause(rng);
+  st.grasp_dz_m = dz(rng);
+  return st;
 }
 
 // Chooses which of an object's horizontal axes the fingers close along: the one nearest to the
@@ -137,8 +142,15 @@ void AddPick(std::vector<Phase>& plan, const std::string& object, double grasp_h
   auto q_memo = std::make_shared<Eigen::Quaterniond>(Eigen::Quaterniond::Identity());
   plan.push_back({"approach_" + object,
                   [=](const Env& env) {
+                    // Travel no lower than the hand already is until above the object, so open
+                    // fingers never sweep through a neighbour (a cube just stacked, say).
                     const Pose X = env.ObjectPose_W(object);
-                    return At(X.p + Eigen::Vector3d(0, 0, grasp_height_m + st.hover_m), *q_memo);
+                    Pose T = At(X.p + Eigen::Vector3d(0, 0, grasp_height_m + st.hover_m), *q_memo);
+                    const Eigen::Vector3d e = T.p - env.EefPose_W().p;
+                    if (st.travel_high && std::hypot(e.x(), e.y()) > 0.02) {
+                      T.p.z() = std::max(T.p.z(), env.EefPose_W().p.z());
+                    }
+                    return T;
                   },
                   st.open, 0.01, 0.08, 0, 80, 1.0, [=](const Env& env) { *q_memo = grasp_q(env); }});
   plan.push_back({"descend_" + object,

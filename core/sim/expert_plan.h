@@ -43,10 +43,11 @@ inline constexpr int kMaxRegrasps = 2;
 // Per-episode variation drawn from the seed.
 struct Style {
   double open = -0.4;  // gripper command while open: a partial opening clears neighbours better
-  double speed;
-  double hover_m;
-  int pause_steps;
-  double grasp_dz_m;
+  bool travel_high = false;  // approach at the current height until above the object (crowded scenes)
+  double speed = 1.0;
+  double hover_m = 0.08;
+  int pause_steps = 4;
+  double grasp_dz_m = 0.0;
 };
 
 // Where the held object should go: position and the yaw correction still to apply.

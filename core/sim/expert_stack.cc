@@ -8,7 +8,9 @@
 
 namespace flare::sim {
 
-std::vector<Phase> StackPlan(const TaskSpec& spec, const Style& st) {
+std::vector<Phase> StackPlan(const TaskSpec& spec, const Style& style) {
+  Style st = style;
+  st.travel_high = true;  // a cube just stacked stands next to the next one to pick
   std::vector<Phase> plan;
   auto box_grasp = [](const std::string& obj) {
     return [obj](const Env& env) { return GraspAboutBoxAxes(env, obj); };
