@@ -144,6 +144,7 @@ struct APhase {
   std::function<bool(const Env&, int steps)> done;
   // Label of the phase to run next ("" = the following one); `reached` is false on a timeout.
   std::function<std::string(const Env&, bool reached)> next;
+  double load_kg = 0.0;  // mass held while the gripper is closed (for the sag compensation)
 };
 
 class AssemblyExpert : public ScriptedExpert {
@@ -178,23 +179,28 @@ class AssemblyExpert : public ScriptedExpert {
       }
       ++steps_in_phase_;
       const Eigen::Vector3d e = X_WT.p - X_WE.p;
-      // Piece_2 (1.4 kg) sags about 3 cm under the OSC's stiffness, so the window is wider than
-      // PhaseExpert's.
-      if (ph.gripper <= 0.0) {
-        integral_m_.setZero();  // nothing held, nothing to compensate
-      } else if (e.norm() < 0.06) {
-        integral_m_ += 0.4 * e;
+      // The OSC compensates only the arm's own gravity, so a held piece sags by about
+      // m g / (kp * Lambda_zz) (Lambda_zz ~ 3 kg here): 3 cm for piece_2 (1.4 kg), 1.3 cm for
+      // piece_1. A feedforward takes up most of it; a slow integral trims the rest (a fast one
+      // sets up a limit cycle with the OSC's lag).
+      const double load_kg = ph.gripper > 0.0 ? ph.load_kg : 0.0;
+      if (load_kg <= 0.0) {
+        integral_m_.setZero();
+      } else if (e.norm() < 0.05) {
+        integral_m_ += 0.12 * e;
       } else {
-        integral_m_ *= 0.8;
+        integral_m_ *= 0.9;
       }
-      for (int i = 0; i < 3; ++i) integral_m_(i) = std::clamp(integral_m_(i), -0.08, 0.08);
+      for (int i = 0; i < 3; ++i) integral_m_(i) = std::clamp(integral_m_(i), -0.03, 0.03);
+      const Eigen::Vector3d feedforward(0, 0, load_kg * 9.81 / (150.0 * 3.0));
       if (std::getenv("TPA_DEBUG")) {
         std::fprintf(stderr, "    [%s %d] T=(%.3f %.3f %.3f) E=(%.3f %.3f %.3f) I=(%.3f %.3f %.3f) erot=%.3f\n", ph.name.c_str(), steps_in_phase_, X_WT.p.x(), X_WT.p.y(), X_WT.p.z(), X_WE.p.x(), X_WE.p.y(), X_WE.p.z(), integral_m_.x(), integral_m_.y(), integral_m_.z(), e_rot);
       }
       // The integral's correction is added after the phase's gain: it stands for the load, which
       // a slow phase has to carry as much as a fast one.
       Action a = ActionToward(X_WE, X_WT, ph.gripper, ph.gain * speed_);
-      for (int i = 0; i < 3; ++i) a[i] = std::clamp(a[i] + 0.5 * integral_m_(i) / kActionPosScale_m, -1.0, 1.0);
+      for (int i = 0; i < 3; ++i)
+        a[i] = std::clamp(a[i] + (integral_m_(i) + feedforward(i)) / kActionPosScale_m, -1.0, 1.0);
       return a;
     }
     return ActionToward(X_WE, X_WE, last_gripper_);
@@ -541,6 +547,13 @@ std::unique_ptr<ScriptedExpert> MakeThreePieceExpert(const Style& st) {
   AddRegrasp(plan, "piece_1", st, m);
   AddRegrasp(plan, "piece_2", st, m);
   plan.push_back({"end", [](const Env& env) { return env.EefPose_W(); }, st.open, 1.0, 10.0, 1000, 1000});
+  // Loads (density 1000): piece_1 is 15 cubes of 34 mm, piece_2 22 cubes of 40 mm. While closing
+  // the piece still stands on the table.
+  for (APhase& ph : plan) {
+    if (ph.gripper <= 0.0 || ph.name.rfind("close_", 0) == 0) continue;
+    if (ph.name.size() > 7 && ph.name.compare(ph.name.size() - 7, 7, "piece_1") == 0) ph.load_kg = 15 * std::pow(0.034, 3) * 1000;
+    if (ph.name.size() > 7 && ph.name.compare(ph.name.size() - 7, 7, "piece_2") == 0) ph.load_kg = 22 * std::pow(0.04, 3) * 1000;
+  }
   return std::unique_ptr<ScriptedExpert>(new AssemblyExpert(std::move(plan), st.speed));
 }
 
