@@ -147,12 +147,6 @@ struct APhase {
   double load_kg = 0.0;  // mass held while the gripper is closed (for the sag compensation)
 };
 
-double kIntegralXY = std::getenv("TPA_IXY") ? std::atof(std::getenv("TPA_IXY")) : 1.0;
-double kSeatExit = std::getenv("TPA_SEATEXIT") ? std::atof(std::getenv("TPA_SEATEXIT")) : 1.8;
-double kIntegralGain = std::getenv("TPA_IG") ? std::atof(std::getenv("TPA_IG")) : 0.12;
-double kIntegralSpeed = std::getenv("TPA_IS") ? std::atof(std::getenv("TPA_IS")) : 0.004;
-double kSeatGain = std::getenv("TPA_SEATGAIN") ? std::atof(std::getenv("TPA_SEATGAIN")) : 0.6;
-
 class AssemblyExpert : public ScriptedExpert {
  public:
   AssemblyExpert(std::vector<APhase> phases, double speed) : phases_(std::move(phases)), speed_(speed) {}
@@ -190,15 +184,12 @@ class AssemblyExpert : public ScriptedExpert {
       // piece_1. A feedforward takes up most of it; a slow integral trims the rest (a fast one
       // sets up a limit cycle with the OSC's lag).
       const double load_kg = ph.gripper > 0.0 ? ph.load_kg : 0.0;
-      const double speed_m = has_last_ ? (X_WE.p - last_p_).norm() : 1.0;
-      last_p_ = X_WE.p;
-      has_last_ = true;
       if (load_kg <= 0.0) {
         integral_m_.setZero();
-      } else if (e.norm() < 0.05 && speed_m < kIntegralSpeed) {
-        // Only while the hand is nearly still: then the error is the load's static bias, not
-        // the lag of a motion (integrating that sets up a limit cycle).
-        integral_m_ += kIntegralGain * Eigen::Vector3d(kIntegralXY * e.x(), kIntegralXY * e.y(), e.z());
+      } else if (e.norm() < 0.05) {
+        integral_m_ += 0.12 * e;
+      } else {
+        integral_m_ *= 0.9;
       }
       for (int i = 0; i < 3; ++i) integral_m_(i) = std::clamp(integral_m_(i), -0.03, 0.03);
       const Eigen::Vector3d feedforward(0, 0, load_kg * 9.81 / (150.0 * 3.0));
@@ -231,8 +222,6 @@ class AssemblyExpert : public ScriptedExpert {
   double last_gripper_ = kOpen;
   bool entered_ = false;
   int steps_in_phase_ = 0;
-  Eigen::Vector3d last_p_ = Eigen::Vector3d::Zero();
-  bool has_last_ = false;
 };
 
 // Hand target that brings the held object's frame to p_WO_goal, level, with yaw `yaw_goal`.
@@ -310,11 +299,7 @@ void AddPickPhases(std::vector<APhase>& plan, const std::string& object, double 
                     if (e_fingers < 0.6 * finger_room && e_pads < 0.6 * pad_room) m->centred = true;
                     if (e_fingers > finger_room || e_pads > pad_room) m->centred = false;
                     const double dz = m->centred ? grasp_h + st.grasp_dz_m : top_h + 0.02;
-                    Eigen::Vector3d p = X.p + Eigen::Vector3d(0, 0, dz);
-                    // Slow down next to the object: a fast descent drags the hand sideways
-                    // (OSC coupling), worst with the arm folded up near the robot.
-                    if (E.p.z() < X.p.z() + top_h + 0.045) p.z() = std::max(p.z(), E.p.z() - 0.012);
-                    return At(p, m->grasp_q);
+                    return At(X.p + Eigen::Vector3d(0, 0, dz), m->grasp_q);
                   },
                   // Done only at the grasp height (holding above the top is no arrival).
                   st.open, -1.0, 0.04, 0, 50, 0.8, [=](const Env&) { m->centred = false; },
@@ -348,25 +333,11 @@ void AddPickPhases(std::vector<APhase>& plan, const std::string& object, double 
                     ++*tries;
                     return "regrasp_" + object;
                   }});
-  (void)lift_z;
-}
-
-// Carry target at the travel height that rises before it travels: the horizontal offset from
-// where the carry began may grow only as fast as the height gained (so the piece clears what it
-// stood next to, and an arm folded up near the robot unfolds as it lifts instead of sagging
-// inward under the load).
-Pose RiseThenTravel(const Env& env, Pose X, const Eigen::Vector3d& p0, double travel_z) {
-  const Pose E = env.EefPose_W();
-  X.p.z() = std::max(X.p.z(), travel_z);
-  Eigen::Vector3d d = X.p - p0;
-  d.z() = 0;
-  const double allowed = 0.02 + 1.5 * std::max(0.0, E.p.z() - p0.z());
-  if (d.norm() > allowed) {
-    const Eigen::Vector3d xy = p0 + allowed * d.normalized();
-    X.p.x() = xy.x();
-    X.p.y() = xy.y();
-  }
-  return X;
+  plan.push_back({"raise_" + object,
+                  [=](const Env& env) {
+                    return At(Eigen::Vector3d(m->grasp_p.x(), m->grasp_p.y(), lift_z), m->grasp_q);
+                  },
+                  kClose, 0.015, 1.0, 0, 30});
 }
 
 void AddRegrasp(std::vector<APhase>& plan, const std::string& object, const Style& st, std::shared_ptr<Memo> m) {
@@ -416,16 +387,13 @@ void AddSeat(std::vector<APhase>& plan, const std::string& name, const std::stri
          const double e_yaw = std::abs(WrapPi(YawOf(X.q) - g.yaw));
          const bool engaged = X.p.z() < g.p_WO.z() + g.engage_m - 0.004;
          if (e_across < tol.across_m && e_along < tol.along_m && e_yaw < tol.yaw_rad) *aligned = true;
-         if (!engaged && (e_across > kSeatExit * tol.across_m || e_along > kSeatExit * tol.along_m || e_yaw > kSeatExit * tol.yaw_rad))
+         if (!engaged && (e_across > 1.8 * tol.across_m || e_along > 1.8 * tol.along_m || e_yaw > 1.8 * tol.yaw_rad))
            *aligned = false;
-         if (std::getenv("TPA_DEBUG"))
-           std::fprintf(stderr, "      seat: across=%.4f along=%.4f yaw=%.2fdeg aligned=%d engaged=%d z=%.4f\n", e_across, e_along,
-                        e_yaw * 180 / M_PI, int(*aligned), int(engaged), X.p.z());
          Eigen::Vector3d goal = X.p + e;  // moves the reference point over the seat
          goal.z() = *aligned ? g.p_WO.z() - 0.006 : g.p_WO.z() + g.engage_m + 0.012;
          return CarryLevel(env, object, m->X_OE, goal, g.yaw);
        },
-       kClose, 0.002, 0.03, 0, 90, kSeatGain,
+       kClose, 0.002, 0.03, 0, 90, 0.6,
        [=](const Env&) {
          *aligned = false;
          m->still_steps = 0;
@@ -489,18 +457,19 @@ std::unique_ptr<ScriptedExpert> MakeThreePieceExpert(const Style& st) {
     }
     m->p1_goal_yaw = best;
   };
-  auto start1 = std::make_shared<Eigen::Vector3d>(Eigen::Vector3d::Zero());
+  auto travel1 = std::make_shared<double>(0.0);
   plan.push_back({"carry_piece_1",
                   [=](const Env& env) {
                     Eigen::Vector3d g = p1_goal(env);
                     g.z() += 2 * kBaseTop_m + 0.012;
-                    return RiseThenTravel(env, CarryLevel(env, "piece_1", m->X_OE, g, m->p1_goal_yaw), *start1,
-                                          table + 0.25);
+                    Pose X = CarryLevel(env, "piece_1", m->X_OE, g, m->p1_goal_yaw);
+                    X.p.z() = std::max(X.p.z(), *travel1);
+                    return X;
                   },
                   kClose, 0.012, 0.08, 0, 120, 1.0,
                   [=](const Env& env) {
                     choose_p1_yaw(env);
-                    *start1 = env.EefPose_W().p;
+                    *travel1 = env.EefPose_W().p.z();
                   }});
   AddSeat(plan, "insert_piece_1", "piece_1", m,
           [=](const Env& env) {
@@ -544,15 +513,16 @@ std::unique_ptr<ScriptedExpert> MakeThreePieceExpert(const Style& st) {
     return WrapNear(p1 + M_PI / 2, M_PI, p2);
   };
   const double clear2 = kRidgeTop_m + kP2Bottom_m;  // piece_2's frame above piece_1's where it clears the ridge
-  auto start2 = std::make_shared<Eigen::Vector3d>(Eigen::Vector3d::Zero());
+  auto travel2 = std::make_shared<double>(0.0);
   plan.push_back({"carry_piece_2",
                   [=](const Env& env) {
                     Eigen::Vector3d g = p2_goal(env);
                     g.z() = std::max(g.z(), env.ObjectPose_W("piece_1").p.z() + clear2) + 0.012;
-                    return RiseThenTravel(env, CarryLevel(env, "piece_2", m->X_OE, g, p2_yaw(env)), *start2,
-                                          table + 0.28);
+                    Pose X = CarryLevel(env, "piece_2", m->X_OE, g, p2_yaw(env));
+                    X.p.z() = std::max(X.p.z(), *travel2);
+                    return X;
                   },
-                  kClose, 0.012, 0.08, 0, 120, 1.0, [=](const Env& env) { *start2 = env.EefPose_W().p; }});
+                  kClose, 0.012, 0.08, 0, 120, 1.0, [=](const Env& env) { *travel2 = env.EefPose_W().p.z(); }});
   AddSeat(plan, "lower_piece_2", "piece_2", m,
           [=](const Env& env) {
             const Pose p1 = env.ObjectPose_W("piece_1");
