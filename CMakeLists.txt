@@ -12,8 +12,10 @@ set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 
 find_program(CCACHE_PROGRAM ccache)
 if(CCACHE_PROGRAM)
-  set(CMAKE_CXX_COMPILER_LAUNCHER ${CCACHE_PROGRAM})
-  set(CMAKE_C_COMPILER_LAUNCHER ${CCACHE_PROGRAM})
+  # Paths under the checkout are hashed relative to it, so a fresh clone elsewhere (CI) hits the cache.
+  set(FLARE_CCACHE ${CMAKE_COMMAND} -E env CCACHE_BASEDIR=${CMAKE_SOURCE_DIR} CCACHE_NOHASHDIR=1 ${CCACHE_PROGRAM})
+  set(CMAKE_CXX_COMPILER_LAUNCHER ${FLARE_CCACHE})
+  set(CMAKE_C_COMPILER_LAUNCHER ${FLARE_CCACHE})
 endif()
 
 find_package(Threads REQUIRED)
@@ -31,7 +33,6 @@ find_package(prometheus-cpp REQUIRED)
 find_package(OpenCV REQUIRED COMPONENTS core imgproc videoio imgcodecs)
 find_package(GTest REQUIRED)
 
-add_compile_definitions(FLARE_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 include_directories(${CMAKE_SOURCE_DIR} ${CMAKE_BINARY_DIR}/gen)
 
 # ---- proto: generated C++ for the wire contract --------------------------------------------
@@ -52,7 +53,8 @@ add_library(flare_proto STATIC ${PROTO_SRCS})
 target_link_libraries(flare_proto PUBLIC gRPC::grpc++ PkgConfig::PROTOBUF)
 
 # ---- core libraries (no gRPC) ------------------------------------------------------------
-add_library(flare_common STATIC core/common/pose.cc core/common/stats.cc)
+add_library(flare_common STATIC core/common/pose.cc core/common/stats.cc core/common/paths.cc)
+set_source_files_properties(core/common/paths.cc PROPERTIES COMPILE_DEFINITIONS FLARE_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 target_link_libraries(flare_common PUBLIC Eigen3::Eigen absl::status absl::statusor absl::strings)
 
 add_library(flare_sim STATIC
@@ -86,14 +88,6 @@ target_link_libraries(flare_sim_service PUBLIC flare_sim flare_proto flare_metri
 add_executable(flare-sim services/sim/main.cc)
 target_link_libraries(flare-sim PRIVATE flare_sim_service absl::flags absl::flags_parse)
 
-# ---- CLI ---------------------------------------------------------------------------------
-add_executable(flare cli/main.cc cli/demos.cc cli/bench.cc cli/bench_grpc.cc)
-target_link_libraries(flare PRIVATE flare_sim flare_data flare_sim_service)
-# Developer tool for tuning the scripted experts (see its header).
-add_executable(flare_expert_probe tests/tools/expert_probe.cc)
-target_link_libraries(flare_expert_probe PRIVATE flare_sim)
-
-# ---- tests -------------------------------------------------------------------------------
 enable_testing()
 include(GoogleTest)
 function(flare_test name)
@@ -101,6 +95,24 @@ function(flare_test name)
   target_link_libraries(${name} PRIVATE ${ARGN} GTest::gtest_main GTest::gmock)
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 900)
 endfunction()
+
+# ---- later subsystems: one cmake/<name>.cmake each, which may append to FLARE_CLI_SOURCES/LIBS --
+set(FLARE_CLI_SOURCES cli/main.cc cli/demos.cc cli/bench.cc cli/bench_grpc.cc)
+set(FLARE_CLI_LIBS flare_sim flare_data flare_sim_service)
+foreach(m augment policy arbiter orchestrator deploy)
+  if(EXISTS ${CMAKE_SOURCE_DIR}/cmake/${m}.cmake)
+    include(${CMAKE_SOURCE_DIR}/cmake/${m}.cmake)
+  endif()
+endforeach()
+
+# ---- CLI ---------------------------------------------------------------------------------
+add_executable(flare ${FLARE_CLI_SOURCES})
+target_link_libraries(flare PRIVATE ${FLARE_CLI_LIBS})
+# Developer tool for tuning the scripted experts (see its header).
+add_executable(flare_expert_probe tests/tools/expert_probe.cc)
+target_link_libraries(flare_expert_probe PRIVATE flare_sim)
+
+# ---- tests -------------------------------------------------------------------------------
 flare_test(pose_test flare_common)
 flare_test(task_spec_test flare_sim)
 flare_test(env_test flare_sim)

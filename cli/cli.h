@@ -2,6 +2,7 @@
 #pragma once
 
 #include <map>
+#include <utility>
 #include <string>
 #include <vector>
 
@@ -22,6 +23,22 @@ struct Args {
 };
 absl::StatusOr<Args> ParseArgs(const std::vector<std::string>& argv, const std::vector<std::string>& with_value,
                                const std::vector<std::string>& flags);
+
+// Subcommands register themselves from their own .cc file (compiled straight into the flare binary):
+//   static const CommandRegistrar kReg("augment", "augment --src S --out O ...  one-line summary", &RunAugment);
+// so adding a subcommand never touches main.cc.
+using CommandFn = int (*)(const std::vector<std::string>& argv);
+struct Command {
+  std::string name;
+  std::string usage;
+  CommandFn fn;
+};
+std::vector<Command>& CommandTable();
+struct CommandRegistrar {
+  CommandRegistrar(std::string name, std::string usage, CommandFn fn) {
+    CommandTable().push_back({std::move(name), std::move(usage), fn});
+  }
+};
 
 int RunTasks(const std::vector<std::string>& argv);
 int RunDemos(const std::vector<std::string>& argv);

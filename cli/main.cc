@@ -55,6 +55,11 @@ absl::StatusOr<Args> ParseArgs(const std::vector<std::string>& argv, const std::
   return a;
 }
 
+std::vector<Command>& CommandTable() {
+  static std::vector<Command> table;
+  return table;
+}
+
 }  // namespace flare::cli
 
 namespace {
@@ -66,6 +71,7 @@ void Usage() {
                "                                 record N successful scripted demos\n"
                "  demos --all --n N              run the experts on every task and print the success table\n"
                "  bench sim [--steps N] [--tasks T1,T2]   simulator benchmark (see docs/benchmarks.md)\n");
+  for (const auto& c : flare::cli::CommandTable()) std::fprintf(stderr, "  %s\n", c.usage.c_str());
 }
 }  // namespace
 
@@ -79,6 +85,8 @@ int main(int argc, char** argv) {
   if (cmd == "tasks") return flare::cli::RunTasks(rest);
   if (cmd == "demos") return flare::cli::RunDemos(rest);
   if (cmd == "bench") return flare::cli::RunBench(rest);
+  for (const auto& c : flare::cli::CommandTable())
+    if (c.name == cmd) return c.fn(rest);
   if (cmd == "-h" || cmd == "--help" || cmd == "help") {
     Usage();
     return 0;

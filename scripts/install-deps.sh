@@ -10,10 +10,12 @@ PKGS=(
   libeigen3-dev libabsl-dev
   libopencv-dev
   libhdf5-dev nlohmann-json3-dev libsqlite3-dev
-  prometheus-cpp-dev libcurl4-openssl-dev
+  prometheus-cpp-dev libcurl4-openssl-dev libcpp-httplib-dev sqlite3 libjpeg-dev
   libgtest-dev libgmock-dev
   python3-h5py python3-numpy python3-pytest python3-grpcio python3-protobuf
+  python3-matplotlib jupyter-nbconvert python3-nbclient python3-ipykernel
   ffmpeg
+  prometheus docker-compose
 )
 # libtorch is large; later issues need it. FLARE_SKIP_TORCH=1 leaves it out.
 if [[ "${FLARE_SKIP_TORCH:-0}" != "1" ]]; then PKGS+=(libtorch-dev); fi

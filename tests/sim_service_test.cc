@@ -22,6 +22,7 @@
 
 #include "absl/strings/ascii.h"
 #include "absl/strings/str_cat.h"
+#include "core/common/paths.h"
 #include "services/common/metrics.h"
 
 namespace flare::services {
@@ -34,7 +35,7 @@ using ::testing::HasSubstr;
 constexpr char kTask[] = "stack_d0";
 constexpr double kControlPeriod_s = 0.05;
 
-std::string TaskConfigDir() { return FLARE_SOURCE_DIR "/configs/tasks"; }
+std::string TaskConfigDir() { return flare::ProjectRoot() + "/configs/tasks"; }
 
 // Every call gets a deadline, as production clients must.
 std::unique_ptr<grpc::ClientContext> Context() {

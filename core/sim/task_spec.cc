@@ -8,6 +8,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
+#include "core/common/paths.h"
 #include "nlohmann/json.hpp"
 
 namespace flare::sim {
@@ -137,7 +138,7 @@ absl::StatusOr<TaskSpec> ParseTaskSpec(const std::string& json_text, const std::
 
 std::string DefaultTaskConfigDir() {
   if (const char* env = std::getenv("FLARE_CONFIG_DIR"); env != nullptr && *env != '\0') return env;
-  return std::string(FLARE_SOURCE_DIR) + "/configs/tasks";
+  return ProjectRoot() + "/configs/tasks";
 }
 
 absl::StatusOr<TaskSpec> LoadTaskSpec(const std::string& config_dir, const std::string& task_id) {
