@@ -24,7 +24,13 @@ find_package(Eigen3 REQUIRED NO_MODULE)
 find_package(mujoco REQUIRED)
 find_package(nlohmann_json REQUIRED)
 find_package(PkgConfig REQUIRED)
-pkg_check_modules(OSMESA REQUIRED IMPORTED_TARGET osmesa)
+# Headless GL: OSMesa on CPU machines (default), EGL where a GPU exists (-DFLARE_GL=egl).
+set(FLARE_GL osmesa CACHE STRING "GL context for offscreen rendering: osmesa or egl")
+if(FLARE_GL STREQUAL "egl")
+  pkg_check_modules(FLARE_GL_LIB REQUIRED IMPORTED_TARGET egl)
+else()
+  pkg_check_modules(FLARE_GL_LIB REQUIRED IMPORTED_TARGET osmesa)
+endif()
 pkg_check_modules(HDF5 REQUIRED IMPORTED_TARGET hdf5-serial)
 pkg_check_modules(PROTOBUF REQUIRED IMPORTED_TARGET protobuf)
 find_package(Protobuf REQUIRED)  # defines protobuf::libprotobuf, which gRPC's targets link to
@@ -69,7 +75,10 @@ add_library(flare_sim STATIC
   core/sim/expert_coffee.cc
   core/sim/expert_threading.cc
   core/sim/expert_assembly.cc)
-target_link_libraries(flare_sim PUBLIC flare_common mujoco::mujoco PkgConfig::OSMESA nlohmann_json::nlohmann_json
+if(FLARE_GL STREQUAL "egl")
+  set_source_files_properties(core/sim/renderer.cc PROPERTIES COMPILE_DEFINITIONS FLARE_GL_EGL)
+endif()
+target_link_libraries(flare_sim PUBLIC flare_common mujoco::mujoco PkgConfig::FLARE_GL_LIB nlohmann_json::nlohmann_json
   absl::str_format absl::random_random)
 
 add_library(flare_data STATIC

@@ -1,18 +1,110 @@
 #include "core/sim/renderer.h"
 
+// The GL context comes from OSMesa (CPU, the default) or from EGL (a GPU, or Mesa's surfaceless
+// platform): chosen at build time with -DFLARE_GL=egl, because MuJoCo's GL loader takes its function
+// pointers from whichever of libOSMesa/libEGL the process has loaded, so one binary holds one of them.
+#ifdef FLARE_GL_EGL
+#include <EGL/egl.h>
+#include <EGL/eglext.h>
+#else
 #include <GL/osmesa.h>
+#endif
 
 #include <cstring>
-#include <mutex>
 #include <vector>
 
 #include "absl/strings/str_cat.h"
 
 namespace flare::sim {
+namespace {
+
+#ifdef FLARE_GL_EGL
+// A surfaceless EGL context on the first EGL device (NVIDIA, or Mesa's llvmpipe), else on the
+// default display.
+class GlContext {
+ public:
+  absl::Status Create() {
+    auto query_devices = reinterpret_cast<PFNEGLQUERYDEVICESEXTPROC>(eglGetProcAddress("eglQueryDevicesEXT"));
+    auto get_platform_display =
+        reinterpret_cast<PFNEGLGETPLATFORMDISPLAYEXTPROC>(eglGetProcAddress("eglGetPlatformDisplayEXT"));
+    if (query_devices != nullptr && get_platform_display != nullptr) {
+      EGLDeviceEXT devices[8];
+      EGLint count = 0;
+      if (query_devices(8, devices, &count) && count > 0) {
+        display_ = get_platform_display(EGL_PLATFORM_DEVICE_EXT, devices[0], nullptr);
+      }
+    }
+    if (display_ == EGL_NO_DISPLAY) display_ = eglGetDisplay(EGL_DEFAULT_DISPLAY);
+    if (display_ == EGL_NO_DISPLAY) return absl::UnavailableError("EGL: no display or device");
+    EGLint major = 0, minor = 0;
+    if (!eglInitialize(display_, &major, &minor)) {
+      return absl::UnavailableError(absl::StrCat("EGL: eglInitialize failed (error 0x", absl::Hex(eglGetError()), ")"));
+    }
+    const EGLint config_attribs[] = {EGL_RED_SIZE,   8, EGL_GREEN_SIZE,      8, EGL_BLUE_SIZE, 8,
+                                     EGL_ALPHA_SIZE, 8, EGL_DEPTH_SIZE,      24, EGL_STENCIL_SIZE, 8,
+                                     EGL_SURFACE_TYPE, EGL_PBUFFER_BIT, EGL_RENDERABLE_TYPE, EGL_OPENGL_BIT, EGL_NONE};
+    EGLConfig config;
+    EGLint num_configs = 0;
+    if (!eglChooseConfig(display_, config_attribs, &config, 1, &num_configs) || num_configs < 1) {
+      return absl::UnavailableError("EGL: no RGBA8/depth24 OpenGL config");
+    }
+    if (!eglBindAPI(EGL_OPENGL_API)) return absl::UnavailableError("EGL: the OpenGL API is not available");
+    context_ = eglCreateContext(display_, config, EGL_NO_CONTEXT, nullptr);
+    if (context_ == EGL_NO_CONTEXT) {
+      return absl::UnavailableError(absl::StrCat("EGL: eglCreateContext failed (error 0x", absl::Hex(eglGetError()), ")"));
+    }
+    return MakeCurrent();
+  }
+  absl::Status MakeCurrent() {
+    if (!eglMakeCurrent(display_, EGL_NO_SURFACE, EGL_NO_SURFACE, context_)) {
+      return absl::UnavailableError("EGL: could not make the context current (surfaceless)");
+    }
+    return absl::OkStatus();
+  }
+  ~GlContext() {
+    if (display_ != EGL_NO_DISPLAY) {
+      eglMakeCurrent(display_, EGL_NO_SURFACE, EGL_NO_SURFACE, EGL_NO_CONTEXT);
+      if (context_ != EGL_NO_CONTEXT) eglDestroyContext(display_, context_);
+      eglTerminate(display_);
+    }
+  }
+  static const char* Name() { return "EGL"; }
+
+ private:
+  EGLDisplay display_ = EGL_NO_DISPLAY;
+  EGLContext context_ = EGL_NO_CONTEXT;
+};
+#else
+class GlContext {
+ public:
+  absl::Status Create() {
+    ctx_ = OSMesaCreateContextExt(OSMESA_RGBA, 24, 8, 0, nullptr);
+    if (ctx_ == nullptr) return absl::UnavailableError("OSMesa: could not create a rendering context");
+    buffer_.resize(4 * 4 * 4);
+    return MakeCurrent();
+  }
+  // OSMesa needs a bound buffer; drawing goes to MuJoCo's offscreen framebuffer.
+  absl::Status MakeCurrent() {
+    if (!OSMesaMakeCurrent(ctx_, buffer_.data(), GL_UNSIGNED_BYTE, 4, 4)) {
+      return absl::UnavailableError("OSMesa: could not make the context current");
+    }
+    return absl::OkStatus();
+  }
+  ~GlContext() {
+    if (ctx_) OSMesaDestroyContext(ctx_);
+  }
+  static const char* Name() { return "OSMesa"; }
+
+ private:
+  OSMesaContext ctx_ = nullptr;
+  std::vector<unsigned char> buffer_;
+};
+#endif
+
+}  // namespace
 
 struct Renderer::Impl {
-  OSMesaContext ctx = nullptr;
-  std::vector<unsigned char> default_buffer;  // OSMesa needs a bound buffer; drawing goes to MuJoCo's FBO
+  GlContext gl;
   mjvScene scene;
   mjvCamera camera;
   mjvOption option;
@@ -21,25 +113,21 @@ struct Renderer::Impl {
 
   ~Impl() {
     if (made) {
-      if (ctx) OSMesaMakeCurrent(ctx, default_buffer.data(), GL_UNSIGNED_BYTE, 4, 4);
+      (void)gl.MakeCurrent();
       mjr_freeContext(&context);
       mjv_freeScene(&scene);
     }
-    if (ctx) OSMesaDestroyContext(ctx);
   }
 };
 
 Renderer::Renderer(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
 Renderer::~Renderer() = default;
 
+const char* Renderer::BackendName() { return GlContext::Name(); }
+
 absl::StatusOr<std::unique_ptr<Renderer>> Renderer::Create(const mjModel* m) {
   auto impl = std::make_unique<Impl>();
-  impl->ctx = OSMesaCreateContextExt(OSMESA_RGBA, 24, 8, 0, nullptr);
-  if (impl->ctx == nullptr) return absl::UnavailableError("OSMesa: could not create a rendering context");
-  impl->default_buffer.resize(4 * 4 * 4);
-  if (!OSMesaMakeCurrent(impl->ctx, impl->default_buffer.data(), GL_UNSIGNED_BYTE, 4, 4)) {
-    return absl::UnavailableError("OSMesa: could not make the context current");
-  }
+  if (absl::Status s = impl->gl.Create(); !s.ok()) return s;
   mjv_defaultScene(&impl->scene);
   mjv_defaultCamera(&impl->camera);
   mjv_defaultOption(&impl->option);
@@ -49,7 +137,8 @@ absl::StatusOr<std::unique_ptr<Renderer>> Renderer::Create(const mjModel* m) {
   impl->made = true;
   mjr_setBuffer(mjFB_OFFSCREEN, &impl->context);
   if (impl->context.currentBuffer != mjFB_OFFSCREEN) {
-    return absl::UnavailableError("MuJoCo: offscreen framebuffer is not available in this GL context");
+    return absl::UnavailableError(
+        absl::StrCat("MuJoCo: offscreen framebuffer is not available in this ", GlContext::Name(), " context"));
   }
   return std::unique_ptr<Renderer>(new Renderer(std::move(impl)));
 }
@@ -62,9 +151,7 @@ absl::StatusOr<Image> Renderer::Render(const mjModel* m, mjData* d, int camera_i
     return absl::InvalidArgumentError(absl::StrCat("image size ", width_px, " x ", height_px, " is outside 1 x 1 .. ",
                                                    max_width_px(), " x ", max_height_px()));
   }
-  if (!OSMesaMakeCurrent(impl_->ctx, impl_->default_buffer.data(), GL_UNSIGNED_BYTE, 4, 4)) {
-    return absl::UnavailableError("OSMesa: could not make the context current");
-  }
+  if (absl::Status s = impl_->gl.MakeCurrent(); !s.ok()) return s;
   mjr_setBuffer(mjFB_OFFSCREEN, &impl_->context);
   impl_->camera.type = mjCAMERA_FIXED;
   impl_->camera.fixedcamid = camera_id;
