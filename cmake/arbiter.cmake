@@ -1,0 +1,18 @@
+# Arbiter (issue 5): the failure analyst and online monitor. core/arbiter holds no gRPC;
+# services/arbiter is the thin flare-arbiter front end; cli/arbiter_eval.cc adds `flare arbiter-eval`.
+find_package(CURL REQUIRED)
+find_package(JPEG REQUIRED)
+
+add_library(flare_arbiter STATIC
+  core/arbiter/parse.cc
+  core/arbiter/prompts.cc
+  core/arbiter/media.cc
+  core/arbiter/decision.cc
+  core/arbiter/http_client.cc
+  core/arbiter/model_client.cc
+  core/arbiter/oracle.cc
+  core/arbiter/arbiter.cc)
+target_link_libraries(flare_arbiter PUBLIC flare_sim CURL::libcurl JPEG::JPEG nlohmann_json::nlohmann_json
+  absl::strings absl::str_format absl::synchronization absl::time)
+
+flare_test(arbiter_parse_test flare_arbiter)

@@ -1,0 +1,179 @@
+#include "core/arbiter/oracle.h"
+
+#include <algorithm>
+#include <chrono>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
+
+namespace flare::arbiter {
+namespace {
+
+double NowMs() {
+  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now().time_since_epoch()).count();
+}
+
+void AddUnique(std::vector<std::string>* list, const std::string& item) {
+  if (std::find(list->begin(), list->end(), item) == list->end()) list->push_back(item);
+}
+
+}  // namespace
+
+absl::StatusOr<OracleTask> OracleTask::Create(const sim::TaskSpec& spec, const PromptConfig& config) {
+  OracleTask t;
+  t.task_id_ = spec.id;
+  t.facts_ = config.predicates;
+  for (const std::string& object : config.reset_order) {
+    for (const sim::ResetSkill& skill : spec.reset_skills) {
+      if (skill.object != object) continue;
+      for (const std::string& p : skill.ood_predicates) {
+        auto it = config.predicates.find(p);
+        if (it == config.predicates.end()) {
+          return absl::InvalidArgumentError(absl::StrCat(config.source_path, ": predicate \"", p, "\" of ", spec.id,
+                                                         " has no entry under \"predicates\""));
+        }
+        const auto& group = it->second.error_group;
+        if (std::find(group.begin(), group.end(), object) == group.end()) {
+          return absl::InvalidArgumentError(absl::StrCat(config.source_path, ": predicates.", p,
+                                                         ".error_group lacks \"", object, "\", the object it resets"));
+        }
+      }
+      t.skills_.push_back({object, skill.ood_predicates});
+    }
+  }
+  for (const sim::ResetSkill& skill : spec.reset_skills) {
+    if (std::none_of(t.skills_.begin(), t.skills_.end(), [&](const Skill& s) { return s.object == skill.object; })) {
+      return absl::InvalidArgumentError(absl::StrCat(config.source_path, ": reset_order lacks \"", skill.object, "\""));
+    }
+  }
+  t.options_ = MonitorOptions(config, ContextFromSpec(spec), "");
+  return t;
+}
+
+OracleTask::Decision OracleTask::Decide(const std::map<std::string, bool>& predicates) const {
+  Decision d;
+  for (const Skill& skill : skills_) {
+    for (const std::string& p : skill.predicates) {
+      auto it = predicates.find(p);
+      if (it == predicates.end() || !it->second) continue;
+      if (d.scene_valid) {
+        d.scene_valid = false;
+        d.reset_object = skill.object;
+      }
+      if (d.reset_object != skill.object) continue;
+      d.true_predicates.push_back(p);
+      auto f = facts_.find(p);
+      if (f != facts_.end()) {
+        for (const auto& o : f->second.error_group) AddUnique(&d.error_group, o);
+      }
+    }
+  }
+  if (!d.scene_valid) return d;
+  // A broken scene that no skill covers.
+  for (const auto& [name, value] : predicates) {
+    if (value) {
+      d.out_of_scope = true;
+      d.true_predicates.push_back(name);
+    }
+  }
+  return d;
+}
+
+Verdict OracleTask::VerdictFromPredicates(const std::map<std::string, bool>& predicates, int step,
+                                          const std::string& active_reset_skill) const {
+  const double start = NowMs();
+  const Decision d = Decide(predicates);
+  Verdict v;
+  v.step = step;
+  v.backend = kOracleBackend;
+  v.from_privileged_state = true;
+  v.confidence = 1.0;
+  if (d.out_of_scope) {
+    v.undecided = true;
+    v.rationale = absl::StrCat("oracle (privileged state): ", absl::StrJoin(d.true_predicates, ", "),
+                               " holds and no reset skill covers it");
+  } else if (d.scene_valid) {
+    v.option = "A";
+    v.scene_valid = true;
+    v.rationale = active_reset_skill.empty() ? "oracle (privileged state): no OOD predicate holds"
+                                             : absl::StrCat("oracle (privileged state): no OOD predicate holds; the ",
+                                                            active_reset_skill, " reset is done");
+  } else {
+    v.reset_skill = d.reset_object;
+    for (const auto& o : options_) {
+      if (o.reset_skill == d.reset_object) v.option = o.letter;
+    }
+    v.rationale = absl::StrCat("oracle (privileged state): ", absl::StrJoin(d.true_predicates, ", "), " -> reset ",
+                               d.reset_object);
+  }
+  v.latency_ms = NowMs() - start;
+  return v;
+}
+
+Verdict OracleTask::VerdictFromEnv(const sim::Env& env, const std::string& active_reset_skill) const {
+  const double start = NowMs();
+  Verdict v = VerdictFromPredicates(env.OodPredicates(), env.step_count(), active_reset_skill);
+  v.latency_ms = NowMs() - start;
+  return v;
+}
+
+absl::StatusOr<FailureAnalysis> OracleTask::Analyze(const std::vector<Frame>& frames) const {
+  const double start = NowMs();
+  std::vector<const Frame*> known;
+  for (const Frame& f : frames) {
+    if (f.privileged.has_value()) known.push_back(&f);
+  }
+  if (known.empty()) {
+    return absl::InvalidArgumentError(absl::StrCat("the oracle needs privileged state, and none of the ", frames.size(),
+                                                   " frames carries it"));
+  }
+  FailureAnalysis a;
+  a.backend = kOracleBackend;
+  a.from_privileged_state = true;
+  a.confidence = 1.0;
+  const Decision last = Decide(known.back()->privileged->ood_predicates);
+  if (last.out_of_scope) {
+    a.recovery_strategy = RecoveryStrategy::kUndecided;
+    a.undecided_reason = absl::StrCat("oracle (privileged state): ", absl::StrJoin(last.true_predicates, ", "),
+                                      " holds and no reset skill covers it");
+    a.failure_reason = absl::StrJoin(last.true_predicates, ", ");
+  } else if (!last.scene_valid) {
+    a.recovery_strategy = RecoveryStrategy::kReset;
+    a.reset_object = last.reset_object;
+    a.error_group = last.error_group;
+    std::vector<std::string> reasons;
+    for (const auto& p : last.true_predicates) {
+      auto f = facts_.find(p);
+      reasons.push_back(f == facts_.end() ? p : f->second.reason);
+    }
+    a.failure_reason = absl::StrJoin(reasons, "; ");
+    // Walk back while the chosen skill is still the one called for.
+    size_t first = known.size() - 1;
+    while (first > 0) {
+      const Decision d = Decide(known[first - 1]->privileged->ood_predicates);
+      if (d.scene_valid || d.reset_object != last.reset_object) break;
+      --first;
+    }
+    a.failure_timestep = known[first]->step;
+    a.failure_description = absl::StrCat("oracle (privileged state): ", absl::StrJoin(last.true_predicates, ", "),
+                                         " holds from step ", a.failure_timestep, " to the end; reset ", a.reset_object);
+  } else {
+    a.recovery_strategy = RecoveryStrategy::kRetry;
+    a.failure_reason = "no OOD predicate holds at the end";
+    for (size_t i = 1; i < known.size(); ++i) {
+      for (const auto& [signal, value] : known[i - 1]->privileged->subtask_signals) {
+        auto it = known[i]->privileged->subtask_signals.find(signal);
+        if (value == 1 && it != known[i]->privileged->subtask_signals.end() && it->second == 0) {
+          a.failure_timestep = known[i]->step;
+          a.failure_reason = absl::StrCat("subtask signal ", signal, " fell to 0; the scene is valid");
+        }
+      }
+    }
+    a.failure_description = absl::StrCat("oracle (privileged state): the scene is valid at step ", known.back()->step,
+                                         "; the policy can retry");
+  }
+  a.latency_ms = NowMs() - start;
+  return a;
+}
+
+}  // namespace flare::arbiter

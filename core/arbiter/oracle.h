@@ -1,0 +1,66 @@
+// The oracle: the arbiter's answer from the simulator's privileged state and the task's OOD
+// predicates (the paper's "Ours-Oracle" upper bound). Its results carry backend "oracle" and
+// from_privileged_state = true: they are never an MLLM's results and must not be reported as such.
+//
+// Rule: the reset skills whose predicates hold are ranked by the prompt config's reset_order (the
+// object to move first comes first, e.g. open the lid before fixing the pod under it); the first one
+// is the reset object, and the error group is the union of its true predicates' groups. A predicate
+// that holds but belongs to no reset skill (e.g. the pod fell off the table) is out of scope:
+// undecided, with the predicate named. No predicate: the scene is valid (retry).
+#pragma once
+
+#include <map>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "core/arbiter/prompts.h"
+#include "core/arbiter/types.h"
+#include "core/sim/env.h"
+#include "core/sim/task_spec.h"
+
+namespace flare::arbiter {
+
+inline constexpr char kOracleBackend[] = "oracle";
+
+class OracleTask {
+ public:
+  // INVALID_ARGUMENT when a reset skill's predicate lacks facts or its error group lacks the skill's object.
+  static absl::StatusOr<OracleTask> Create(const sim::TaskSpec& spec, const PromptConfig& config);
+
+  struct Decision {
+    bool scene_valid = true;
+    bool out_of_scope = false;         // a predicate with no reset skill holds
+    std::string reset_object;          // the skill to run, when !scene_valid
+    std::vector<std::string> true_predicates;  // the chosen skill's (or the out-of-scope ones)
+    std::vector<std::string> error_group;
+  };
+  Decision Decide(const std::map<std::string, bool>& ood_predicates) const;
+
+  // A verdict for the current scene. `active_reset_skill` only changes the rationale's wording.
+  Verdict VerdictFromPredicates(const std::map<std::string, bool>& ood_predicates, int step,
+                                const std::string& active_reset_skill = "") const;
+  // Reads the predicates from the env (cheap enough for every control step; see docs/benchmarks.md).
+  Verdict VerdictFromEnv(const sim::Env& env, const std::string& active_reset_skill = "") const;
+
+  // Offline analysis of a recorded episode (frames carrying privileged snapshots, in step order):
+  // the decision at the last frame; failure_timestep is the first step of the last uninterrupted run
+  // in which the chosen skill's predicates held (reset), or the last step at which a subtask signal
+  // fell from 1 to 0 (retry), else -1. INVALID_ARGUMENT when no frame carries privileged state.
+  absl::StatusOr<FailureAnalysis> Analyze(const std::vector<Frame>& frames) const;
+
+  const std::string& task_id() const { return task_id_; }
+  const std::vector<MonitorOption>& options() const { return options_; }
+
+ private:
+  struct Skill {
+    std::string object;
+    std::vector<std::string> predicates;
+  };
+  std::string task_id_;
+  std::vector<Skill> skills_;  // in reset_order
+  std::map<std::string, PredicateFacts> facts_;
+  std::vector<MonitorOption> options_;  // task-mode options, for the verdict's letter
+};
+
+}  // namespace flare::arbiter
