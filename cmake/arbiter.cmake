@@ -2,6 +2,8 @@
 # services/arbiter is the thin flare-arbiter front end; cli/arbiter_eval.cc adds `flare arbiter-eval`.
 find_package(CURL REQUIRED)
 find_package(JPEG REQUIRED)
+# Debian builds cpp-httplib as a shared library (the fake model servers of the tests use it).
+pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)
 
 add_library(flare_arbiter STATIC
   core/arbiter/parse.cc
@@ -16,3 +18,6 @@ target_link_libraries(flare_arbiter PUBLIC flare_sim CURL::libcurl JPEG::JPEG nl
   absl::strings absl::str_format absl::synchronization absl::time)
 
 flare_test(arbiter_parse_test flare_arbiter)
+flare_test(arbiter_oracle_test flare_arbiter)
+flare_test(arbiter_backends_test flare_arbiter PkgConfig::HTTPLIB)
+flare_test(arbiter_core_test flare_arbiter)

@@ -290,7 +290,9 @@ absl::StatusOr<std::string> RenderAnalysisPrompt(const PromptConfig& config, con
                                                  const AnalysisPromptInputs& inputs) {
   std::map<std::string, std::string> vars = CommonVars(config, task);
   vars["num_frames"] = absl::StrCat(inputs.num_frames);
-  vars["frame_steps"] = absl::StrJoin(inputs.frame_steps, ", ");
+  vars["frame_steps"] = inputs.frame_steps.empty()
+                            ? absl::StrCat("0 to ", std::max(0, inputs.num_steps - 1), " (a video)")
+                            : absl::StrJoin(inputs.frame_steps, ", ");
   vars["num_steps"] = absl::StrCat(inputs.num_steps);
   vars["max_step"] = absl::StrCat(std::max(0, inputs.num_steps - 1));
   vars["fps"] = inputs.fps > 0 ? absl::StrCat(inputs.fps) : "unknown";

@@ -1,0 +1,268 @@
+// The oracle on constructed scenes of every task: real Envs, broken by InjectFault or by writing
+// object poses and the lid hinge into the flat state, judged from Env::OodPredicates.
+#include "core/arbiter/oracle.h"
+
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <map>
+#include <memory>
+
+#include "core/arbiter/arbiter.h"
+#include "core/sim/env.h"
+
+namespace flare::arbiter {
+namespace {
+
+using ::testing::ElementsAre;
+using ::testing::HasSubstr;
+using ::testing::UnorderedElementsAre;
+
+class OracleTest : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    auto catalog = TaskCatalog::Load();
+    ASSERT_TRUE(catalog.ok()) << catalog.status();
+    catalog_ = new std::shared_ptr<const TaskCatalog>(*catalog);
+  }
+  static void TearDownTestSuite() {
+    delete catalog_;
+    delete envs_;
+  }
+
+  const TaskCatalog::Entry& Entry(const std::string& task) {
+    auto e = (*catalog_)->Find(task);
+    EXPECT_TRUE(e.ok()) << e.status();
+    return **e;
+  }
+  // One Env per task for the whole suite (building a model takes seconds on a loaded machine);
+  // every use starts from a fresh Reset.
+  sim::Env* MakeEnv(const std::string& task, uint64_t seed = 3) {
+    if (envs_ == nullptr) envs_ = new std::map<std::string, std::unique_ptr<sim::Env>>();
+    auto& slot = (*envs_)[task];
+    if (slot == nullptr) {
+      auto env = sim::Env::Create(Entry(task).spec);
+      EXPECT_TRUE(env.ok()) << env.status();
+      slot = *std::move(env);
+    }
+    EXPECT_TRUE(slot->Reset(seed).ok());
+    return slot.get();
+  }
+  // Writes an object's free-joint pose into the flat state (found by its current position).
+  static void SetObjectPose(sim::Env& env, const std::string& object, const Pose& X) {
+    std::vector<double> flat = env.GetFlatState();
+    const Pose now = env.ObjectPose_W(object);
+    for (int i = 1; i + 6 < 1 + env.nq(); ++i) {
+      if (flat[i] == now.p.x() && flat[i + 1] == now.p.y() && flat[i + 2] == now.p.z()) {
+        flat[i] = X.p.x();
+        flat[i + 1] = X.p.y();
+        flat[i + 2] = X.p.z();
+        const Eigen::Quaterniond q = X.q.normalized();
+        flat[i + 3] = q.w();
+        flat[i + 4] = q.x();
+        flat[i + 5] = q.y();
+        flat[i + 6] = q.z();
+        ASSERT_TRUE(env.SetFlatState(flat).ok());
+        ASSERT_LT((env.ObjectPose_W(object).p - X.p).norm(), 1e-9);
+        return;
+      }
+    }
+    FAIL() << "no free joint of " << object << " found in the flat state";
+  }
+  static void SetLidAngle(sim::Env& env, double angle_rad) {
+    std::vector<double> flat = env.GetFlatState();
+    const double now = env.LidAngle_rad();
+    for (int i = 1; i < 1 + env.nq(); ++i) {
+      if (flat[i] == now) {
+        flat[i] = angle_rad;
+        ASSERT_TRUE(env.SetFlatState(flat).ok());
+        if (std::abs(env.LidAngle_rad() - angle_rad) < 1e-12) return;
+        flat[i] = now;
+      }
+    }
+    FAIL() << "lid hinge not found in the flat state";
+  }
+  static Pose Tilted(const Pose& X, double angle_rad, double lift_m) {
+    Pose out = X;
+    out.q = (Eigen::Quaterniond(Eigen::AngleAxisd(angle_rad, Eigen::Vector3d::UnitX())) * X.q).normalized();
+    out.p.z() += lift_m;
+    return out;
+  }
+
+  static std::shared_ptr<const TaskCatalog>* catalog_;
+  static std::map<std::string, std::unique_ptr<sim::Env>>* envs_;
+};
+std::shared_ptr<const TaskCatalog>* OracleTest::catalog_ = nullptr;
+std::map<std::string, std::unique_ptr<sim::Env>>* OracleTest::envs_ = nullptr;
+
+TEST_F(OracleTest, EveryKindStartsValid) {
+  for (const std::string task : {"stack_d1", "stack_three_d0", "coffee_d0", "threading_d0", "three_piece_assembly_d1"}) {
+    auto* env = MakeEnv(task);
+    const Verdict v = Entry(task).oracle.VerdictFromEnv(*env);
+    EXPECT_TRUE(v.scene_valid) << task << ": " << v.rationale;
+    EXPECT_EQ(v.option, "A") << task;
+    EXPECT_EQ(v.backend, "oracle");
+    EXPECT_TRUE(v.from_privileged_state);
+    EXPECT_THAT(v.rationale, HasSubstr("oracle (privileged state)"));
+  }
+}
+
+TEST_F(OracleTest, CoffeeToppledPodCallsForThePodReset) {
+  auto* env = MakeEnv("coffee_d0");
+  ASSERT_TRUE(env->InjectFault({sim::FaultKind::kToppleObject, "coffee_pod", 0.1, 7}).ok());
+  const Verdict v = Entry("coffee_d0").oracle.VerdictFromEnv(*env);
+  EXPECT_FALSE(v.scene_valid);
+  EXPECT_EQ(v.reset_skill, "coffee_pod");
+  EXPECT_EQ(v.option, "C");  // A valid, B lid, C pod (reset_order)
+  EXPECT_THAT(v.rationale, HasSubstr("pod_toppled"));
+}
+
+TEST_F(OracleTest, CoffeeLidClosedOnUnseatedPodCallsForTheLid) {
+  auto* env = MakeEnv("coffee_d0", 5);
+  SetLidAngle(*env, 0.0);
+  const Verdict v = Entry("coffee_d0").oracle.VerdictFromEnv(*env);
+  EXPECT_EQ(v.reset_skill, "coffee_machine_lid");
+  EXPECT_EQ(v.option, "B");
+}
+
+TEST_F(OracleTest, CoffeeLidComesBeforeAToppledPod) {
+  // Both are broken; the lid has to be opened first (the blocking rule's order).
+  auto* env = MakeEnv("coffee_d0");
+  ASSERT_TRUE(env->InjectFault({sim::FaultKind::kToppleObject, "coffee_pod", 0.1, 2}).ok());
+  SetLidAngle(*env, 0.0);
+  const OracleTask::Decision d = Entry("coffee_d0").oracle.Decide(env->OodPredicates());
+  EXPECT_EQ(d.reset_object, "coffee_machine_lid");
+  EXPECT_THAT(d.error_group, UnorderedElementsAre("coffee_machine_lid", "coffee_pod"));
+}
+
+TEST_F(OracleTest, CoffeePodOffTheTableIsOutOfScope) {
+  auto* env = MakeEnv("coffee_d0");
+  Pose X = env->ObjectPose_W("coffee_pod");
+  X.p = Eigen::Vector3d(0.0, 0.6, 0.3);  // beside the table
+  SetObjectPose(*env, "coffee_pod", X);
+  const Verdict v = Entry("coffee_d0").oracle.VerdictFromEnv(*env);
+  EXPECT_TRUE(v.undecided);
+  EXPECT_THAT(v.rationale, HasSubstr("pod_off_table"));
+  EXPECT_THAT(v.rationale, HasSubstr("no reset skill covers it"));
+}
+
+TEST_F(OracleTest, StackThreeTiltedBlueCube) {
+  auto* env = MakeEnv("stack_three_d0");
+  SetObjectPose(*env, "cubeC", Tilted(env->ObjectPose_W("cubeC"), 35 * M_PI / 180, 0.01));
+  const Verdict v = Entry("stack_three_d0").oracle.VerdictFromEnv(*env);
+  EXPECT_EQ(v.reset_skill, "cubeC");
+  EXPECT_EQ(v.option, "B");
+  EXPECT_THAT(v.rationale, HasSubstr("cubeC_tilted"));
+}
+
+TEST_F(OracleTest, StackThreeRedCubeTiltedIsNotAReset) {
+  // Only the blue cube has a reset skill and a predicate: a tilted red cube stays a retry.
+  auto* env = MakeEnv("stack_three_d0", 4);
+  SetObjectPose(*env, "cubeA", Tilted(env->ObjectPose_W("cubeA"), 35 * M_PI / 180, 0.01));
+  EXPECT_TRUE(Entry("stack_three_d0").oracle.VerdictFromEnv(*env).scene_valid);
+}
+
+TEST_F(OracleTest, ThreadingTripodKnockedOverAndMoved) {
+  auto* env = MakeEnv("threading_d0");
+  ASSERT_TRUE(env->InjectFault({sim::FaultKind::kToppleObject, "tripod", 0.1, 1}).ok());
+  Verdict v = Entry("threading_d0").oracle.VerdictFromEnv(*env);
+  EXPECT_EQ(v.reset_skill, "tripod");
+  EXPECT_THAT(v.rationale, HasSubstr("tripod_knocked_over"));
+
+  auto* env2 = MakeEnv("threading_d0");
+  ASSERT_TRUE(env2->InjectFault({sim::FaultKind::kDisplaceObject, "tripod", 0.1, 1}).ok());
+  v = Entry("threading_d0").oracle.VerdictFromEnv(*env2);
+  EXPECT_EQ(v.reset_skill, "tripod");
+  EXPECT_THAT(v.rationale, HasSubstr("tripod_moved"));
+}
+
+TEST_F(OracleTest, AssemblyTiltedTBlock) {
+  auto* env = MakeEnv("three_piece_assembly_d1", 6);
+  SetObjectPose(*env, "piece_1", Tilted(env->ObjectPose_W("piece_1"), 30 * M_PI / 180, 0.02));
+  const OracleTask::Decision d = Entry("three_piece_assembly_d1").oracle.Decide(env->OodPredicates());
+  EXPECT_EQ(d.reset_object, "piece_1");
+  EXPECT_THAT(d.true_predicates, ElementsAre("t_block_tilted"));
+  EXPECT_THAT(d.error_group, ElementsAre("piece_1", "base"));
+}
+
+TEST_F(OracleTest, AssemblyUBlockOnATiltedTBlockIsResetFirst) {
+  auto* env = MakeEnv("three_piece_assembly_d1");
+  SetObjectPose(*env, "piece_1", Tilted(env->ObjectPose_W("piece_1"), 30 * M_PI / 180, 0.02));
+  ASSERT_TRUE(env->InjectFault({sim::FaultKind::kToppleObject, "piece_2", 0.1, 4}).ok());
+  const Verdict v = Entry("three_piece_assembly_d1").oracle.VerdictFromEnv(*env);
+  EXPECT_EQ(v.reset_skill, "piece_2");
+  EXPECT_EQ(v.option, "B");  // reset_order: piece_2, then piece_1
+}
+
+TEST_F(OracleTest, StackHasNoResetSkillSoAToppledCubeIsValid) {
+  auto* env = MakeEnv("stack_d1");
+  ASSERT_TRUE(env->InjectFault({sim::FaultKind::kToppleObject, "cubeA", 0.1, 1}).ok());
+  EXPECT_TRUE(Entry("stack_d1").oracle.VerdictFromEnv(*env).scene_valid);
+}
+
+Frame Snapshot(int step, std::map<std::string, bool> predicates, std::map<std::string, int> signals = {}) {
+  Frame f;
+  f.step = step;
+  f.time_s = step * 0.05;
+  f.privileged = PrivilegedSnapshot{std::move(predicates), std::move(signals), {}, false};
+  return f;
+}
+
+TEST_F(OracleTest, AnalysisTimestepIsTheStartOfTheLastBrokenRun) {
+  std::vector<Frame> frames;
+  for (int t = 0; t < 100; ++t) {
+    // Toppled briefly at 20-24 (recovered), then from 61 to the end.
+    const bool toppled = (t >= 20 && t < 25) || t >= 61;
+    frames.push_back(Snapshot(t, {{"pod_toppled", toppled}, {"pod_jammed", false}, {"lid_closed_on_unseated_pod", false}}));
+  }
+  auto a = Entry("coffee_d0").oracle.Analyze(frames);
+  ASSERT_TRUE(a.ok()) << a.status();
+  EXPECT_EQ(a->recovery_strategy, RecoveryStrategy::kReset);
+  EXPECT_EQ(a->reset_object, "coffee_pod");
+  EXPECT_EQ(a->failure_timestep, 61);
+  EXPECT_EQ(a->backend, "oracle");
+  EXPECT_TRUE(a->from_privileged_state);
+  EXPECT_THAT(a->failure_description, HasSubstr("oracle (privileged state)"));
+}
+
+TEST_F(OracleTest, AnalysisRetryTakesTheLastDroppedSubtaskSignal) {
+  std::vector<Frame> frames;
+  for (int t = 0; t < 80; ++t) {
+    const int grasp = (t >= 10 && t < 30) || (t >= 40 && t < 55) ? 1 : 0;
+    frames.push_back(Snapshot(t, {{"pod_toppled", false}}, {{"grasp", grasp}}));
+  }
+  auto a = Entry("coffee_d0").oracle.Analyze(frames);
+  ASSERT_TRUE(a.ok()) << a.status();
+  EXPECT_EQ(a->recovery_strategy, RecoveryStrategy::kRetry);
+  EXPECT_EQ(a->failure_timestep, 55);
+  EXPECT_EQ(a->reset_object, "");
+}
+
+TEST_F(OracleTest, AnalysisWithoutPrivilegedStateIsRejected) {
+  std::vector<Frame> frames(3);
+  auto a = Entry("coffee_d0").oracle.Analyze(frames);
+  EXPECT_EQ(a.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(a.status().message(), HasSubstr("needs privileged state"));
+}
+
+TEST_F(OracleTest, AnalysisOfAnUncoveredBreakIsUndecided) {
+  std::vector<Frame> frames = {Snapshot(0, {{"pod_off_table", false}}), Snapshot(1, {{"pod_off_table", true}})};
+  auto a = Entry("coffee_d0").oracle.Analyze(frames);
+  ASSERT_TRUE(a.ok());
+  EXPECT_EQ(a->recovery_strategy, RecoveryStrategy::kUndecided);
+  EXPECT_THAT(a->undecided_reason, HasSubstr("pod_off_table"));
+}
+
+TEST_F(OracleTest, OracleAnalystNeedsAKnownTask) {
+  auto analyst = CreateOracleAnalyst(*catalog_);
+  Episode e;
+  e.task.task_id = "juggling_d0";
+  e.frames = {Snapshot(0, {})};
+  auto a = analyst->Analyze(e, {});
+  EXPECT_EQ(a.status().code(), absl::StatusCode::kNotFound);
+  EXPECT_THAT(a.status().message(), HasSubstr("unknown task \"juggling_d0\""));
+}
+
+}  // namespace
+}  // namespace flare::arbiter
