@@ -6,9 +6,30 @@ target_link_libraries(flare_policy_io PUBLIC absl::status absl::statusor absl::s
 
 flare_test(policy_safetensors_test flare_policy_io)
 flare_test(policy_adapter_test flare_policy_io)
+add_executable(flare_adapter_inspect tests/tools/adapter_inspect.cc)
+target_link_libraries(flare_adapter_inspect PRIVATE flare_policy_io)
 add_test(NAME policy_peft_py_test
   COMMAND /usr/bin/python3 -m pytest -q ${CMAKE_SOURCE_DIR}/tests/python/test_policy_peft.py
   WORKING_DIRECTORY ${CMAKE_BINARY_DIR})
 set_tests_properties(policy_peft_py_test PROPERTIES ENVIRONMENT "FLARE_BIN=${CMAKE_BINARY_DIR}/bin")
-add_executable(flare_adapter_inspect tests/tools/adapter_inspect.cc)
-target_link_libraries(flare_adapter_inspect PRIVATE flare_policy_io)
+
+# The libtorch part. Only vla_net.cc, policy.cc and trainer.cc include torch headers; the public
+# headers (policy.h, trainer.h, runner.h, batcher.h, features.h) do not.
+find_package(Torch REQUIRED)
+add_library(flare_policy STATIC core/policy/features.cc core/policy/vla_net.cc core/policy/policy.cc
+  core/policy/batcher.cc core/policy/trainer.cc core/policy/runner.cc)
+target_link_libraries(flare_policy PUBLIC flare_policy_io flare_data flare_common ${TORCH_LIBRARIES}
+  absl::synchronization absl::str_format)
+
+list(APPEND FLARE_CLI_SOURCES cli/train.cc cli/rollout.cc)
+list(APPEND FLARE_CLI_LIBS flare_policy)
+
+flare_test(policy_lora_test flare_policy)
+flare_test(policy_runtime_test flare_policy)
+
+# flare-policy: the thin gRPC front end and its binary.
+add_library(flare_policy_service STATIC services/policy/policy_service.cc services/common/status_map.cc)
+target_link_libraries(flare_policy_service PUBLIC flare_policy flare_proto flare_metrics gRPC::grpc++_reflection)
+add_executable(flare-policy services/policy/main.cc)
+target_link_libraries(flare-policy PRIVATE flare_policy_service absl::flags absl::flags_parse)
+flare_test(policy_service_test flare_policy_service)

@@ -1,0 +1,67 @@
+// flare rollout: evaluates a policy adapter in-process against the simulator core (no gRPC).
+#include <cstdio>
+
+#include "absl/strings/str_format.h"
+#include "cli/cli.h"
+#include "core/common/stats.h"
+#include "core/policy/policy.h"
+#include "core/policy/runner.h"
+#include "core/sim/task_spec.h"
+
+namespace flare::cli {
+namespace {
+
+int RunRollout(const std::vector<std::string>& argv) {
+  auto args = ParseArgs(argv, {"task", "model", "adapter", "n", "video", "video_count", "seed", "exec", "workers", "threads"}, {});
+  auto fail = [](const absl::Status& s) {
+    std::fprintf(stderr, "flare rollout: %s\n", s.ToString().c_str());
+    return 1;
+  };
+  if (!args.ok()) return fail(args.status());
+  if (!args->Has("task") || !args->Has("model")) return fail(absl::InvalidArgumentError("--task and --model are required"));
+  auto n = args->GetInt("n", 50);
+  auto seed = args->GetInt("seed", 100000);
+  auto exec = args->GetInt("exec", 0);
+  auto workers = args->GetInt("workers", 1);
+  auto threads = args->GetInt("threads", 1);
+  auto video_count = args->GetInt("video_count", 3);
+  for (const absl::Status& s : {n.status(), seed.status(), exec.status(), workers.status(), threads.status(), video_count.status()}) {
+    if (!s.ok()) return fail(s);
+  }
+  auto spec = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), args->Get("task"));
+  if (!spec.ok()) return fail(spec.status());
+  policy::PolicyOptions po;
+  po.num_threads = *threads;
+  auto policy = policy::Policy::Load(args->Get("model"), po);
+  if (!policy.ok()) return fail(policy.status());
+  policy::RolloutOptions ro;
+  ro.adapter_id = args->Get("adapter", args->Get("task"));
+  ro.n = *n;
+  ro.seed0 = static_cast<uint64_t>(*seed);
+  ro.exec_steps = *exec;
+  ro.workers = *workers;
+  ro.video_dir = args->Get("video");
+  ro.video_count = *video_count;
+  Progress progress(absl::StrFormat("rollout %s/%s", spec->id, ro.adapter_id), ro.n);
+  ro.on_episode = [&](int done, int ok) { progress.Update(done, absl::StrFormat("success %d/%d", ok, done)); };
+  auto r = policy::RunRollouts(policy->get(), *spec, ro);
+  progress.Finish();
+  if (!r.ok()) return fail(r.status());
+  double steps = 0;
+  for (const auto& e : r->episodes) steps += e.steps;
+  std::printf("task %s adapter %s: %d/%d successes, %.1f%% (Wilson 95%% [%.1f, %.1f]); mean %.0f steps; "
+              "inference p50 %.2f ms p99 %.2f ms over %zu calls; %.1f s\n",
+              spec->id.c_str(), ro.adapter_id.c_str(), r->successes, r->trials, 100.0 * r->successes / r->trials,
+              100 * r->wilson95.lo, 100 * r->wilson95.hi, steps / r->trials,
+              1e3 * Quantile(r->inference_latencies_s, 0.5), 1e3 * Quantile(r->inference_latencies_s, 0.99),
+              r->inference_latencies_s.size(), r->seconds);
+  return 0;
+}
+
+const CommandRegistrar kReg("rollout",
+                            "rollout --task T --model DIR [--adapter NAME] [--n 50] [--video DIR] [--exec K] [--workers W]\n"
+                            "                                 run a policy adapter in-process on the simulator; success rate with its Wilson interval",
+                            &RunRollout);
+
+}  // namespace
+}  // namespace flare::cli

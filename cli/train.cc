@@ -1,0 +1,90 @@
+// flare train: backbone pre-training on every task's data, or one LoRA adapter on one skill's data.
+#include <cmath>
+#include <cstdio>
+
+#include "absl/strings/str_format.h"
+#include "absl/strings/str_split.h"
+#include "cli/cli.h"
+#include "core/policy/trainer.h"
+
+namespace flare::cli {
+namespace {
+
+int RunTrain(const std::vector<std::string>& argv) {
+  auto args = ParseArgs(argv,
+                        {"data", "out", "backbone", "adapter", "rank", "alpha", "dropout", "steps", "batch", "lr",
+                         "seed", "threads", "checkpoint_every", "eval_every", "hidden", "chunk", "max_demos",
+                         "instruction", "reset_object"},
+                        {"no_resume"});
+  if (!args.ok()) {
+    std::fprintf(stderr, "flare train: %s\n", args.status().ToString().c_str());
+    return 2;
+  }
+  policy::TrainOptions o;
+  for (absl::string_view p : absl::StrSplit(args->Get("data"), ',', absl::SkipEmpty())) o.data_paths.emplace_back(p);
+  o.out_dir = args->Get("out");
+  o.backbone_dir = args->Get("backbone");
+  o.adapter_name = args->Get("adapter");
+  o.instruction = args->Get("instruction");
+  o.reset_object = args->Get("reset_object");
+  o.resume = !args->Has("no_resume");
+  struct IntOpt {
+    const char* key;
+    int* out;
+  };
+  for (IntOpt io : {IntOpt{"rank", &o.rank}, IntOpt{"steps", &o.steps}, IntOpt{"batch", &o.batch_size},
+                    IntOpt{"threads", &o.num_threads}, IntOpt{"checkpoint_every", &o.checkpoint_every},
+                    IntOpt{"eval_every", &o.eval_every}, IntOpt{"hidden", &o.model.hidden},
+                    IntOpt{"chunk", &o.model.chunk}, IntOpt{"max_demos", &o.max_demos}}) {
+    auto v = args->GetInt(io.key, *io.out);
+    if (!v.ok()) {
+      std::fprintf(stderr, "flare train: %s\n", v.status().ToString().c_str());
+      return 2;
+    }
+    *io.out = *v;
+  }
+  auto seed = args->GetInt("seed", 0);
+  auto lr = args->GetDouble("lr", o.lr);
+  auto alpha = args->GetDouble("alpha", 2.0 * o.rank);
+  auto dropout = args->GetDouble("dropout", o.lora_dropout);
+  for (const absl::Status& s : {seed.status(), lr.status(), alpha.status(), dropout.status()}) {
+    if (!s.ok()) {
+      std::fprintf(stderr, "flare train: %s\n", s.ToString().c_str());
+      return 2;
+    }
+  }
+  o.seed = static_cast<uint64_t>(*seed);
+  o.lr = *lr;
+  o.alpha = *alpha;
+  o.lora_dropout = *dropout;
+  if (o.data_paths.empty() || o.out_dir.empty()) {
+    std::fprintf(stderr, "flare train: --data A.hdf5[,B.hdf5] and --out DIR are required\n");
+    return 2;
+  }
+  Progress progress(o.backbone_dir.empty() ? "train backbone" : "train adapter " + o.adapter_name, o.steps);
+  o.on_step = [&](int step, int total, double loss, double valid) {
+    progress.Update(step, std::isnan(valid) ? absl::StrFormat("loss %.4f", loss)
+                                            : absl::StrFormat("loss %.4f valid %.4f", loss, valid));
+  };
+  auto r = policy::Train(o);
+  progress.Finish();
+  if (!r.ok()) {
+    std::fprintf(stderr, "flare train: %s\n", r.status().ToString().c_str());
+    return 1;
+  }
+  std::printf(
+      "trained %d steps (resumed from %d) in %.1f s: %lld train samples from %d demos, %lld validation samples "
+      "from %d demos; loss %.4f -> %.4f, validation %.4f; %lld trainable parameters; written to %s\n",
+      r->steps, r->resumed_from, r->seconds, static_cast<long long>(r->train_samples), r->train_demos,
+      static_cast<long long>(r->valid_samples), r->valid_demos, r->first_loss, r->final_loss, r->valid_loss,
+      static_cast<long long>(r->trainable_parameters), o.out_dir.c_str());
+  return 0;
+}
+
+const CommandRegistrar kReg("train",
+                            "train --data A.hdf5[,B.hdf5] --out DIR [--backbone DIR --adapter NAME --rank R] [--steps N]\n"
+                            "                                 train the policy backbone, or a LoRA adapter on a frozen backbone",
+                            &RunTrain);
+
+}  // namespace
+}  // namespace flare::cli

@@ -1,0 +1,151 @@
+#include "core/policy/features.h"
+
+#include <cctype>
+#include <cmath>
+
+#include "absl/strings/str_cat.h"
+#include "nlohmann/json.hpp"
+
+namespace flare::policy {
+namespace {
+using json = nlohmann::json;
+}  // namespace
+
+std::vector<std::string> ModelConfig::LoraTargets() {
+  return {"trunk.fc0", "trunk.fc1", "head.fc0", "head.out"};
+}
+
+absl::StatusOr<ModelConfig> ParseModelConfig(const std::string& json_text, const std::string& source) {
+  auto bad = [&](const std::string& what) { return absl::InvalidArgumentError(absl::StrCat(source, ": ", what)); };
+  json j;
+  try {
+    j = json::parse(json_text);
+  } catch (const json::exception& e) {
+    return bad(absl::StrCat("not valid JSON: ", e.what()));
+  }
+  if (!j.is_object()) return bad("not a JSON object");
+  ModelConfig c;
+  auto get_int = [&](const char* key, int lo, int hi, int* out) -> absl::Status {
+    if (!j.contains(key) || !j[key].is_number_integer() || j[key].get<int64_t>() < lo || j[key].get<int64_t>() > hi) {
+      return bad(absl::StrCat(key, " must be an integer in [", lo, ", ", hi, "] (got ",
+                              j.contains(key) ? j[key].dump() : "nothing", ")"));
+    }
+    *out = j[key].get<int>();
+    return absl::OkStatus();
+  };
+  if (!j.contains("obs_mode") || j["obs_mode"] != "low_dim") return bad("obs_mode must be \"low_dim\"");
+  if (!j.contains("head") || j["head"] != "regression") return bad("head must be \"regression\"");
+  for (auto [key, lo, hi, out] : std::vector<std::tuple<const char*, int, int, int*>>{
+           {"max_objects", 1, 16, &c.max_objects}, {"hidden", 8, 4096, &c.hidden}, {"lang_dim", 8, 1024, &c.lang_dim},
+           {"lang_heads", 1, 64, &c.lang_heads}, {"lang_layers", 1, 8, &c.lang_layers},
+           {"vocab_size", 4, 1 << 20, &c.vocab_size}, {"max_tokens", 2, 256, &c.max_tokens},
+           {"chunk", 1, 128, &c.chunk}, {"action_dim", 7, 7, &c.action_dim}}) {
+    if (auto s = get_int(key, lo, hi, out); !s.ok()) return s;
+  }
+  if (c.lang_dim % c.lang_heads != 0) return bad("lang_dim must be a multiple of lang_heads");
+  if (!j.contains("normalization") || !j["normalization"].is_object()) return bad("missing normalization");
+  const json& n = j["normalization"];
+  auto vec = [&](const char* key, size_t size, bool positive, std::vector<float>* out) -> absl::Status {
+    if (!n.contains(key) || !n[key].is_array() || n[key].size() != size) {
+      return bad(absl::StrCat("normalization.", key, " must be a list of ", size, " numbers"));
+    }
+    for (const json& v : n[key]) {
+      if (!v.is_number() || !std::isfinite(v.get<double>()) || (positive && v.get<double>() <= 0)) {
+        return bad(absl::StrCat("normalization.", key, " holds ", v.dump(), positive ? " (must be > 0)" : ""));
+      }
+      out->push_back(v.get<float>());
+    }
+    return absl::OkStatus();
+  };
+  const size_t f = c.FeatureDim(), a = c.action_dim;
+  if (auto s = vec("obs_mean", f, false, &c.norm.obs_mean); !s.ok()) return s;
+  if (auto s = vec("obs_std", f, true, &c.norm.obs_std); !s.ok()) return s;
+  if (auto s = vec("act_mean", a, false, &c.norm.act_mean); !s.ok()) return s;
+  if (auto s = vec("act_std", a, true, &c.norm.act_std); !s.ok()) return s;
+  return c;
+}
+
+std::string ModelConfigToJson(const ModelConfig& c) {
+  json j = {{"format", "flare-vla"},      {"obs_mode", c.obs_mode},     {"max_objects", c.max_objects},
+            {"hidden", c.hidden},         {"lang_dim", c.lang_dim},     {"lang_heads", c.lang_heads},
+            {"lang_layers", c.lang_layers}, {"vocab_size", c.vocab_size}, {"max_tokens", c.max_tokens},
+            {"chunk", c.chunk},           {"action_dim", c.action_dim}, {"head", c.head},
+            {"lora_targets", ModelConfig::LoraTargets()},
+            {"normalization",
+             {{"obs_mean", c.norm.obs_mean}, {"obs_std", c.norm.obs_std},
+              {"act_mean", c.norm.act_mean}, {"act_std", c.norm.act_std}}}};
+  return j.dump(1) + "\n";
+}
+
+absl::StatusOr<std::vector<float>> LowDimFeatures(const std::map<std::string, std::vector<double>>& low_dim,
+                                                  int max_objects) {
+  auto get = [&](const char* key, size_t size) -> absl::StatusOr<const std::vector<double>*> {
+    auto it = low_dim.find(key);
+    if (it == low_dim.end()) return absl::InvalidArgumentError(absl::StrCat("observation lacks low_dim key '", key, "'"));
+    if (size && it->second.size() != size) {
+      return absl::InvalidArgumentError(absl::StrCat("observation key '", key, "' has ", it->second.size(),
+                                                     " values, expected ", size));
+    }
+    for (double v : it->second) {
+      if (!std::isfinite(v)) return absl::InvalidArgumentError(absl::StrCat("observation key '", key, "' holds a non-finite value"));
+    }
+    return &it->second;
+  };
+  auto pos = get("robot0_eef_pos", 3);
+  if (!pos.ok()) return pos.status();
+  auto quat = get("robot0_eef_quat", 4);
+  if (!quat.ok()) return quat.status();
+  auto grip = get("robot0_gripper_qpos", 2);
+  if (!grip.ok()) return grip.status();
+  auto obj = get("object", 0);
+  if (!obj.ok()) return obj.status();
+  const auto& o = **obj;
+  if (o.size() % 7 != 0) {
+    return absl::InvalidArgumentError(absl::StrCat("observation key 'object' has ", o.size(),
+                                                   " values, not a multiple of 7 (position + quaternion per object)"));
+  }
+  const int n_obj = static_cast<int>(o.size() / 7);
+  if (n_obj > max_objects) {
+    return absl::InvalidArgumentError(absl::StrCat("observation key 'object' holds ", n_obj,
+                                                   " objects; the model has ", max_objects, " slots"));
+  }
+  std::vector<float> f;
+  f.reserve(9 + 10 * max_objects);
+  for (double v : **pos) f.push_back(static_cast<float>(v));
+  for (double v : **quat) f.push_back(static_cast<float>(v));
+  for (double v : **grip) f.push_back(static_cast<float>(v));
+  for (int i = 0; i < max_objects; ++i) {
+    if (i < n_obj) {
+      const double* p = o.data() + 7 * i;
+      for (int k = 0; k < 7; ++k) f.push_back(static_cast<float>(p[k]));
+      for (int k = 0; k < 3; ++k) f.push_back(static_cast<float>(p[k] - (**pos)[k]));
+    } else {
+      f.insert(f.end(), 10, 0.0f);
+    }
+  }
+  return f;
+}
+
+std::vector<int64_t> Tokenize(const std::string& instruction, int vocab_size, int max_tokens) {
+  std::vector<int64_t> tokens = {1};
+  std::string word;
+  auto flush = [&] {
+    if (word.empty()) return;
+    uint32_t h = 2166136261u;
+    for (unsigned char c : word) h = (h ^ c) * 16777619u;
+    tokens.push_back(2 + static_cast<int64_t>(h % static_cast<uint32_t>(vocab_size - 2)));
+    word.clear();
+  };
+  for (char c : instruction) {
+    if (std::isalnum(static_cast<unsigned char>(c))) {
+      word.push_back(static_cast<char>(std::tolower(static_cast<unsigned char>(c))));
+    } else {
+      flush();
+    }
+  }
+  flush();
+  tokens.resize(max_tokens, 0);
+  return tokens;
+}
+
+}  // namespace flare::policy

@@ -1,0 +1,61 @@
+// What the policy sees, without libtorch: the model's configuration (policy_config.json), the
+// low_dim feature vector built from an observation, the instruction tokeniser, and the observation
+// and action normalisation that is stored with the model.
+#pragma once
+
+#include <cstdint>
+#include <map>
+#include <string>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+
+namespace flare::policy {
+
+inline constexpr char kModelConfigFile[] = "policy_config.json";
+inline constexpr char kModelWeightsFile[] = "model.safetensors";
+
+// Per-dimension affine normalisation: x_n = (x - mean) / std.
+struct Normalizer {
+  std::vector<float> obs_mean, obs_std;
+  std::vector<float> act_mean, act_std;
+};
+
+struct ModelConfig {
+  std::string obs_mode = "low_dim";  // only low_dim is implemented
+  int max_objects = 4;               // object slots (7-D pose each); unused slots are zero
+  int hidden = 256;                  // obs encoder, trunk and head width
+  int lang_dim = 64;                 // instruction transformer width
+  int lang_heads = 4;
+  int lang_layers = 1;
+  int vocab_size = 1024;             // hashed word vocabulary (0 = pad, 1 = unknown-free CLS slot)
+  int max_tokens = 16;
+  int chunk = 10;                    // K: actions predicted per inference
+  int action_dim = 7;
+  std::string head = "regression";   // the action head; see docs/policy.md for the choice
+  Normalizer norm;
+
+  int FeatureDim() const { return 9 + 10 * max_objects; }
+  // Linear layers LoRA adapts (the trunk and the action head), PEFT module paths.
+  static std::vector<std::string> LoraTargets();
+};
+
+// Parses policy_config.json. INVALID_ARGUMENT naming the field for a missing or out-of-range value,
+// or normalisation vectors whose sizes disagree with FeatureDim()/action_dim or hold std <= 0.
+absl::StatusOr<ModelConfig> ParseModelConfig(const std::string& json_text, const std::string& source);
+std::string ModelConfigToJson(const ModelConfig& config);
+
+// The low_dim feature vector: robot0_eef_pos (3), robot0_eef_quat (4), robot0_gripper_qpos (2), then
+// per object slot its position (3), quaternion (4) and position relative to the end effector (3),
+// taken from `object` (7 values per object, as the simulator concatenates them).
+// INVALID_ARGUMENT naming the key: missing, wrong size, more objects than slots, or non-finite values.
+absl::StatusOr<std::vector<float>> LowDimFeatures(const std::map<std::string, std::vector<double>>& low_dim,
+                                                  int max_objects);
+
+// Lower-cases, splits on anything that is not a letter or digit, and hashes each word (FNV-1a) into
+// [2, vocab_size); token 1 is a leading summary token; the result is padded with 0 to max_tokens
+// (longer instructions are cut).
+std::vector<int64_t> Tokenize(const std::string& instruction, int vocab_size, int max_tokens);
+
+}  // namespace flare::policy

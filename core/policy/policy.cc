@@ -1,0 +1,299 @@
+#include "core/policy/policy.h"
+
+#include <algorithm>
+#include <chrono>
+#include <filesystem>
+
+#include "absl/strings/str_cat.h"
+#include "absl/synchronization/mutex.h"
+#include "core/policy/adapter.h"
+#include "core/policy/safetensors.h"
+#include "core/policy/vla_net.h"
+
+namespace flare::policy {
+namespace {
+
+namespace fs = std::filesystem;
+using internal::AdapterRows;
+using internal::TorchAdapter;
+using internal::VlaNet;
+
+double NowS() {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
+}
+
+struct Entry {
+  TorchAdapter adapter;
+  AdapterInfo info;
+};
+
+}  // namespace
+
+struct Policy::Impl {
+  std::unique_ptr<VlaNet> net;
+  std::string adapter_root;
+  torch::Tensor obs_mean, obs_std, act_mean, act_std;
+
+  mutable absl::Mutex registry_mu;
+  std::map<std::string, std::shared_ptr<const Entry>> registry ABSL_GUARDED_BY(registry_mu);
+
+  // Readers run forward passes; Merge/Unmerge take it exclusively.
+  mutable absl::Mutex net_mu;
+  std::shared_ptr<const Entry> merged ABSL_GUARDED_BY(net_mu);
+
+  mutable absl::Mutex lang_mu;
+  std::map<std::string, torch::Tensor> lang_cache ABSL_GUARDED_BY(lang_mu);
+
+  torch::Tensor Lang(const std::string& instruction) {
+    {
+      absl::MutexLock l(&lang_mu);
+      auto it = lang_cache.find(instruction);
+      if (it != lang_cache.end()) return it->second;
+    }
+    const ModelConfig& c = net->config();
+    std::vector<int64_t> tok = Tokenize(instruction, c.vocab_size, c.max_tokens);
+    torch::Tensor t = torch::from_blob(tok.data(), {1, static_cast<int64_t>(tok.size())}, torch::kLong).clone();
+    torch::Tensor emb;
+    {
+      torch::NoGradGuard g;
+      absl::ReaderMutexLock l(&net_mu);
+      emb = net->EncodeInstruction(t);
+    }
+    absl::MutexLock l(&lang_mu);
+    lang_cache[instruction] = emb;
+    return emb;
+  }
+};
+
+Policy::Policy(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
+Policy::~Policy() = default;
+
+absl::StatusOr<std::unique_ptr<Policy>> Policy::Load(const std::string& model_dir, const PolicyOptions& options) {
+  if (options.num_threads > 0) torch::set_num_threads(options.num_threads);
+  const std::string config_path = (fs::path(model_dir) / kModelConfigFile).string();
+  auto text = ReadFileToString(config_path);
+  if (!text.ok()) return text.status();
+  auto config = ParseModelConfig(*text, config_path);
+  if (!config.ok()) return config.status();
+  auto weights = ReadSafetensors((fs::path(model_dir) / kModelWeightsFile).string());
+  if (!weights.ok()) return weights.status();
+  auto impl = std::make_unique<Impl>();
+  try {
+    impl->net = std::make_unique<VlaNet>(*config);
+    if (auto s = impl->net->FromSafetensors(*weights); !s.ok()) {
+      return absl::InvalidArgumentError(absl::StrCat(model_dir, ": ", s.message()));
+    }
+    const Normalizer& n = config->norm;
+    auto vec = [](const std::vector<float>& v) {
+      return torch::from_blob(const_cast<float*>(v.data()), {1, static_cast<int64_t>(v.size())}, torch::kFloat).clone();
+    };
+    impl->obs_mean = vec(n.obs_mean);
+    impl->obs_std = vec(n.obs_std);
+    impl->act_mean = vec(n.act_mean).repeat({1, config->chunk});
+    impl->act_std = vec(n.act_std).repeat({1, config->chunk});
+  } catch (const c10::Error& e) {
+    return absl::InternalError(absl::StrCat("libtorch: ", e.what_without_backtrace()));
+  }
+  impl->adapter_root = options.adapter_root.empty() ? (fs::path(model_dir) / "adapters").string() : options.adapter_root;
+  std::unique_ptr<Policy> policy(new Policy(std::move(impl)));
+  std::error_code ec;
+  if (options.load_all_adapters && fs::is_directory(policy->impl_->adapter_root, ec)) {
+    std::vector<std::string> names;
+    for (const auto& e : fs::directory_iterator(policy->impl_->adapter_root)) {
+      if (e.is_directory() && fs::exists(e.path() / kAdapterConfigFile)) names.push_back(e.path().filename().string());
+    }
+    std::sort(names.begin(), names.end());
+    for (const auto& name : names) {
+      auto info = policy->LoadAdapter(name, name);
+      if (!info.ok()) return info.status();
+    }
+  }
+  return policy;
+}
+
+absl::StatusOr<AdapterInfo> Policy::LoadAdapter(const std::string& adapter_id, const std::string& path, bool replace) {
+  if (adapter_id.empty()) return absl::InvalidArgumentError("adapter_id is empty");
+  if (adapter_id == kBaseAdapterId) {
+    return absl::InvalidArgumentError(absl::StrCat("adapter_id '", kBaseAdapterId, "' is reserved for the bare backbone"));
+  }
+  const double t0 = NowS();
+  auto dir = ResolveInsideRoot(impl_->adapter_root, path);
+  if (!dir.ok()) return dir.status();
+  if (!replace) {
+    absl::MutexLock l(&impl_->registry_mu);
+    if (impl_->registry.count(adapter_id)) {
+      return absl::AlreadyExistsError(absl::StrCat("adapter '", adapter_id, "' is already loaded (set replace)"));
+    }
+  }
+  auto adapter = ReadPeftAdapter(*dir);
+  if (!adapter.ok()) return adapter.status();
+  auto entry = std::make_shared<Entry>();
+  try {
+    auto t = internal::FromLoraAdapter(*adapter, *impl_->net);
+    if (!t.ok()) return t.status();
+    entry->adapter = std::move(*t);
+  } catch (const c10::Error& e) {
+    return absl::InternalError(absl::StrCat("libtorch: ", e.what_without_backtrace()));
+  }
+  AdapterInfo& info = entry->info;
+  info.adapter_id = adapter_id;
+  info.path = *dir;
+  info.rank = adapter->config.r;
+  info.alpha = adapter->config.lora_alpha;
+  info.target_modules = adapter->config.target_modules;
+  info.task_id = adapter->config.task_id;
+  info.reset_object = adapter->config.reset_object;
+  info.instruction = adapter->config.instruction;
+  info.parameter_count = adapter->ParameterCount();
+  info.memory_bytes = entry->adapter.MemoryBytes();
+  info.load_s = NowS() - t0;
+  if (!info.instruction.empty()) impl_->Lang(info.instruction);  // warm the cache off the request path
+  absl::MutexLock l(&impl_->registry_mu);
+  if (!replace && impl_->registry.count(adapter_id)) {
+    return absl::AlreadyExistsError(absl::StrCat("adapter '", adapter_id, "' is already loaded (set replace)"));
+  }
+  impl_->registry[adapter_id] = entry;
+  return info;
+}
+
+absl::Status Policy::UnloadAdapter(const std::string& adapter_id) {
+  std::shared_ptr<const Entry> removed;
+  {
+    absl::MutexLock l(&impl_->registry_mu);
+    auto it = impl_->registry.find(adapter_id);
+    if (it == impl_->registry.end()) return absl::NotFoundError(absl::StrCat("adapter '", adapter_id, "' is not loaded"));
+    removed = it->second;
+    impl_->registry.erase(it);
+  }
+  absl::MutexLock l(&impl_->net_mu);
+  if (impl_->merged == removed) {
+    impl_->net->Unmerge();
+    impl_->merged.reset();
+  }
+  return absl::OkStatus();
+}
+
+std::vector<AdapterInfo> Policy::ListAdapters() const {
+  absl::MutexLock l(&impl_->registry_mu);
+  std::vector<AdapterInfo> out;
+  for (const auto& [id, e] : impl_->registry) out.push_back(e->info);
+  return out;
+}
+
+absl::StatusOr<AdapterInfo> Policy::GetAdapter(const std::string& adapter_id) const {
+  absl::MutexLock l(&impl_->registry_mu);
+  auto it = impl_->registry.find(adapter_id);
+  if (it == impl_->registry.end()) return absl::NotFoundError(absl::StrCat("adapter '", adapter_id, "' is not loaded"));
+  return it->second->info;
+}
+
+std::vector<absl::StatusOr<InferResult>> Policy::InferBatch(const std::vector<InferRequest>& requests) {
+  const ModelConfig& c = impl_->net->config();
+  std::vector<absl::StatusOr<InferResult>> results(requests.size(), absl::UnknownError("not run"));
+  // Validate each row and snapshot its adapter.
+  std::vector<int> rows;
+  std::vector<std::vector<float>> feats;
+  std::vector<std::shared_ptr<const Entry>> entries;
+  std::vector<std::string> instructions;
+  for (size_t i = 0; i < requests.size(); ++i) {
+    const InferRequest& r = requests[i];
+    std::shared_ptr<const Entry> entry;
+    if (r.adapter_id != kBaseAdapterId) {
+      absl::MutexLock l(&impl_->registry_mu);
+      auto it = impl_->registry.find(r.adapter_id);
+      if (it == impl_->registry.end()) {
+        results[i] = absl::NotFoundError(
+            r.adapter_id.empty() ? std::string("request names no adapter (use \"base\" for the bare backbone)")
+                                 : absl::StrCat("adapter '", r.adapter_id, "' is not loaded"));
+        continue;
+      }
+      entry = it->second;
+    }
+    auto f = LowDimFeatures(r.low_dim, c.max_objects);
+    if (!f.ok()) {
+      results[i] = f.status();
+      continue;
+    }
+    rows.push_back(static_cast<int>(i));
+    feats.push_back(std::move(*f));
+    instructions.push_back(!r.instruction.empty() || !entry ? r.instruction : entry->info.instruction);
+    entries.push_back(std::move(entry));
+  }
+  if (rows.empty()) return results;
+  try {
+    torch::NoGradGuard no_grad;
+    const int64_t n = static_cast<int64_t>(rows.size()), F = c.FeatureDim();
+    torch::Tensor x = torch::empty({n, F}, torch::kFloat);
+    for (int64_t i = 0; i < n; ++i) std::memcpy(x.data_ptr<float>() + i * F, feats[i].data(), F * sizeof(float));
+    x = (x - impl_->obs_mean) / impl_->obs_std;
+    std::vector<torch::Tensor> langs;
+    for (const auto& s : instructions) langs.push_back(impl_->Lang(s));
+    torch::Tensor lang = torch::cat(langs, 0);
+    // Group rows by adapter: one group for a uniform batch (no gather), else index lists.
+    std::map<const TorchAdapter*, std::vector<int64_t>> groups;
+    for (int64_t i = 0; i < n; ++i) groups[entries[i] ? &entries[i]->adapter : nullptr].push_back(i);
+    std::vector<AdapterRows> adapter_rows;
+    for (auto& [a, idx] : groups) {
+      if (a == nullptr) continue;
+      AdapterRows g;
+      g.adapter = a;
+      if (static_cast<int64_t>(idx.size()) != n) g.rows = torch::tensor(idx, torch::kLong);
+      adapter_rows.push_back(g);
+    }
+    const double t0 = NowS();
+    torch::Tensor y;
+    {
+      absl::ReaderMutexLock l(&impl_->net_mu);
+      y = impl_->net->Forward(x, lang, adapter_rows, false);
+    }
+    y = (y * impl_->act_std + impl_->act_mean).clamp(-1.0, 1.0).contiguous();
+    const double dt = NowS() - t0;
+    const float* p = y.data_ptr<float>();
+    const int K = c.chunk, A = c.action_dim;
+    for (int64_t i = 0; i < n; ++i) {
+      InferResult res;
+      res.batch_size = static_cast<int>(n);
+      res.inference_s = dt;
+      res.chunk.resize(K);
+      for (int k = 0; k < K; ++k)
+        for (int d = 0; d < A; ++d) res.chunk[k][d] = p[i * K * A + k * A + d];
+      results[rows[i]] = std::move(res);
+    }
+  } catch (const c10::Error& e) {
+    for (int i : rows) results[i] = absl::InternalError(absl::StrCat("libtorch: ", e.what_without_backtrace()));
+  }
+  return results;
+}
+
+absl::StatusOr<InferResult> Policy::Infer(const InferRequest& request) {
+  return std::move(InferBatch({request})[0]);
+}
+
+absl::Status Policy::Merge(const std::string& adapter_id) {
+  std::shared_ptr<const Entry> entry;
+  {
+    absl::MutexLock l(&impl_->registry_mu);
+    auto it = impl_->registry.find(adapter_id);
+    if (it == impl_->registry.end()) return absl::NotFoundError(absl::StrCat("adapter '", adapter_id, "' is not loaded"));
+    entry = it->second;
+  }
+  absl::MutexLock l(&impl_->net_mu);
+  impl_->net->Merge(&entry->adapter);
+  impl_->merged = entry;
+  return absl::OkStatus();
+}
+
+void Policy::Unmerge() {
+  absl::MutexLock l(&impl_->net_mu);
+  impl_->net->Unmerge();
+  impl_->merged.reset();
+}
+
+const ModelConfig& Policy::config() const { return impl_->net->config(); }
+const std::string& Policy::adapter_root() const { return impl_->adapter_root; }
+int Policy::CachedInstructions() const {
+  absl::MutexLock l(&impl_->lang_mu);
+  return static_cast<int>(impl_->lang_cache.size());
+}
+
+}  // namespace flare::policy

@@ -1,0 +1,135 @@
+#include "core/policy/runner.h"
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <filesystem>
+#include <mutex>
+#include <thread>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "core/data/video_writer.h"
+#include "core/sim/env.h"
+
+namespace flare::policy {
+namespace {
+double NowS() {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
+}
+}  // namespace
+
+PolicyRunner::PolicyRunner(Policy* policy, std::string adapter_id, std::string instruction, int exec_steps)
+    : policy_(policy), adapter_id_(std::move(adapter_id)), instruction_(std::move(instruction)) {
+  const int k = policy_->config().chunk;
+  exec_steps_ = exec_steps <= 0 ? k : std::min(exec_steps, k);
+}
+
+absl::StatusOr<sim::Action> PolicyRunner::Act(const sim::Observation& obs) {
+  if (queue_.empty()) {
+    InferRequest r;
+    r.adapter_id = adapter_id_;
+    r.low_dim = obs.low_dim;
+    r.instruction = instruction_;
+    const double t0 = NowS();
+    auto res = policy_->Infer(r);
+    latencies_s_.push_back(NowS() - t0);
+    if (!res.ok()) return res.status();
+    ++inferences_;
+    for (int i = 0; i < exec_steps_; ++i) queue_.push_back(res->chunk[i]);
+  }
+  sim::Action a = queue_.front();
+  queue_.pop_front();
+  return a;
+}
+
+void PolicyRunner::SetAdapter(const std::string& adapter_id, const std::string& instruction) {
+  adapter_id_ = adapter_id;
+  instruction_ = instruction;
+  queue_.clear();
+}
+
+void PolicyRunner::Reset() { queue_.clear(); }
+
+absl::StatusOr<RolloutReport> RunRollouts(Policy* policy, const sim::TaskSpec& spec, const RolloutOptions& o) {
+  if (o.n < 1) return absl::InvalidArgumentError("n must be at least 1");
+  std::string instruction;
+  if (o.adapter_id != kBaseAdapterId) {
+    auto info = policy->GetAdapter(o.adapter_id);
+    if (!info.ok()) return info.status();
+    if (info->instruction.empty()) instruction = spec.instruction;
+  } else {
+    instruction = spec.instruction;
+  }
+  if (!o.video_dir.empty()) std::filesystem::create_directories(o.video_dir);
+  RolloutReport report;
+  report.trials = o.n;
+  report.episodes.resize(o.n);
+  std::atomic<int> next{0}, done{0}, successes{0};
+  std::mutex mu;
+  absl::Status first_error;
+  const double t0 = NowS();
+  auto worker = [&]() {
+    auto env = sim::Env::Create(spec);
+    if (!env.ok()) {
+      std::lock_guard<std::mutex> l(mu);
+      first_error = env.status();
+      return;
+    }
+    while (true) {
+      const int i = next++;
+      if (i >= o.n) return;
+      const uint64_t seed = o.seed0 + i;
+      absl::Status st = (*env)->Reset(seed);
+      PolicyRunner runner(policy, o.adapter_id, instruction, o.exec_steps);
+      std::unique_ptr<data::VideoWriter> video;
+      const bool record = !o.video_dir.empty() && i < o.video_count;
+      EpisodeOutcome out;
+      out.seed = seed;
+      for (int t = 0; st.ok() && t < spec.horizon_steps; ++t) {
+        sim::Observation obs = (*env)->Observe(record);
+        if (record) {
+          auto tile = data::TileSideBySide(obs.images.at("agentview_image"), obs.images.at("robot0_eye_in_hand_image"));
+          if (!tile.ok()) { st = tile.status(); break; }
+          if (!video) {
+            auto v = data::VideoWriter::Create(
+                absl::StrFormat("%s/%s_%s_seed%llu.mp4", o.video_dir, spec.id, o.adapter_id, (unsigned long long)seed),
+                tile->width_px, tile->height_px, 20.0);
+            if (!v.ok()) { st = v.status(); break; }
+            video = std::move(*v);
+          }
+          st = video->AddFrame(*tile, {spec.id, absl::StrCat("adapter ", o.adapter_id), absl::StrCat("step ", t)});
+          if (!st.ok()) break;
+        }
+        auto a = runner.Act(obs);
+        if (!a.ok()) { st = a.status(); break; }
+        auto r = (*env)->Step(*a);
+        if (!r.ok()) { st = r.status(); break; }
+        out.steps = t + 1;
+        if (r->success) {
+          out.success = true;
+          break;
+        }
+      }
+      if (video && st.ok()) st = video->Close();
+      std::lock_guard<std::mutex> l(mu);
+      if (!st.ok() && first_error.ok()) first_error = st;
+      report.episodes[i] = out;
+      report.inference_latencies_s.insert(report.inference_latencies_s.end(), runner.inference_latencies_s().begin(),
+                                          runner.inference_latencies_s().end());
+      if (out.success) ++successes;
+      ++done;
+      if (o.on_episode) o.on_episode(done, successes);
+    }
+  };
+  std::vector<std::thread> threads;
+  for (int w = 0; w < std::max(1, o.workers); ++w) threads.emplace_back(worker);
+  for (auto& t : threads) t.join();
+  if (!first_error.ok()) return first_error;
+  report.successes = successes;
+  report.wilson95 = WilsonInterval(report.successes, report.trials);
+  report.seconds = NowS() - t0;
+  return report;
+}
+
+}  // namespace flare::policy

@@ -1,0 +1,72 @@
+// Closed-loop use of a Policy in-process: a PolicyRunner is one episode's session (the adapter it
+// runs with and the queue of actions left from the last chunk), and RunRollouts evaluates an
+// adapter on a task against the simulator core with no RPC in between.
+#pragma once
+
+#include <cstdint>
+#include <deque>
+#include <functional>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "core/common/stats.h"
+#include "core/policy/policy.h"
+#include "core/sim/task_spec.h"
+#include "core/sim/types.h"
+
+namespace flare::policy {
+
+class PolicyRunner {
+ public:
+  // `policy` must outlive the runner. exec_steps: actions executed from each chunk before the next
+  // inference (clamped to [1, chunk]; 0 means the whole chunk).
+  PolicyRunner(Policy* policy, std::string adapter_id, std::string instruction, int exec_steps = 0);
+
+  // The next action for `obs`; runs inference when the queue is empty.
+  absl::StatusOr<sim::Action> Act(const sim::Observation& obs);
+  // Switches skill (e.g. task -> reset adapter): drops queued actions so the next Act re-plans.
+  void SetAdapter(const std::string& adapter_id, const std::string& instruction);
+  void Reset();  // drops queued actions (call after an environment reset)
+
+  const std::string& adapter_id() const { return adapter_id_; }
+  int inferences() const { return inferences_; }
+  const std::vector<double>& inference_latencies_s() const { return latencies_s_; }
+
+ private:
+  Policy* policy_;
+  std::string adapter_id_, instruction_;
+  int exec_steps_;
+  std::deque<sim::Action> queue_;
+  int inferences_ = 0;
+  std::vector<double> latencies_s_;
+};
+
+struct RolloutOptions {
+  std::string adapter_id;
+  int n = 50;
+  uint64_t seed0 = 100000;  // episode i resets with seed0 + i (demos use seeds from 0)
+  int exec_steps = 0;       // see PolicyRunner
+  int workers = 1;          // episodes in parallel threads, one Env each, one shared Policy
+  std::string video_dir;    // when set, the first video_count episodes are recorded as MP4
+  int video_count = 3;
+  std::function<void(int done, int successes)> on_episode;
+};
+
+struct EpisodeOutcome {
+  uint64_t seed = 0;
+  bool success = false;
+  int steps = 0;
+};
+
+struct RolloutReport {
+  int trials = 0, successes = 0;
+  Interval wilson95;
+  std::vector<EpisodeOutcome> episodes;  // in seed order
+  std::vector<double> inference_latencies_s;  // every Infer call (wall clock, in-process)
+  double seconds = 0;
+};
+
+absl::StatusOr<RolloutReport> RunRollouts(Policy* policy, const sim::TaskSpec& spec, const RolloutOptions& options);
+
+}  // namespace flare::policy

@@ -1,0 +1,355 @@
+#include "core/policy/trainer.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <limits>
+#include <random>
+
+#include "absl/strings/str_cat.h"
+#include "core/data/hdf5_writer.h"
+#include "core/policy/adapter.h"
+#include "core/policy/safetensors.h"
+#include "core/policy/vla_net.h"
+#include "core/sim/task_spec.h"
+#include "nlohmann/json.hpp"
+
+namespace flare::policy {
+namespace {
+
+namespace fs = std::filesystem;
+using json = nlohmann::json;
+using internal::AdapterRows;
+using internal::TorchAdapter;
+using internal::VlaNet;
+
+double NowS() {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
+}
+
+// Every step of every demo, flattened; samples are the steps that are training targets.
+struct Split {
+  std::vector<float> feats;    // [steps, F]
+  std::vector<float> actions;  // [steps, 7]
+  std::vector<int> mask;       // [steps]
+  std::vector<int64_t> end;    // [steps]: one past the demo's last step
+  std::vector<int> task;       // [steps]: index into instructions
+  std::vector<int64_t> samples;
+  int demos = 0;
+};
+
+struct Data {
+  Split train, valid;
+  std::vector<std::string> instructions;
+  std::vector<std::string> task_ids;
+};
+
+absl::Status LoadData(const TrainOptions& o, int max_objects, Data* d) {
+  if (o.data_paths.empty()) return absl::InvalidArgumentError("no --data files");
+  for (const std::string& path : o.data_paths) {
+    auto reader = data::DatasetReader::Open(path);
+    if (!reader.ok()) return reader.status();
+    const std::string task_id = (*reader)->TaskId();
+    std::string instruction = o.instruction;
+    if (instruction.empty()) {
+      if (task_id.empty()) {
+        return absl::InvalidArgumentError(absl::StrCat(path, " has no task_id attribute; pass an instruction"));
+      }
+      auto spec = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), task_id);
+      if (!spec.ok()) return spec.status();
+      instruction = spec->instruction;
+    }
+    int task = static_cast<int>(std::find(d->instructions.begin(), d->instructions.end(), instruction) -
+                                d->instructions.begin());
+    if (task == static_cast<int>(d->instructions.size())) {
+      d->instructions.push_back(instruction);
+      d->task_ids.push_back(task_id);
+    }
+    std::vector<std::string> valid_names;
+    if (auto m = (*reader)->Mask("valid"); m.ok()) valid_names = *m;
+    const auto& names = (*reader)->DemoNames();
+    const int n_demos = o.max_demos > 0 ? std::min<int>(o.max_demos, names.size()) : static_cast<int>(names.size());
+    for (int i = 0; i < n_demos; ++i) {
+      auto rec = (*reader)->ReadDemo(names[i]);
+      if (!rec.ok()) return rec.status();
+      const bool is_valid = valid_names.empty()
+                                ? (i % 10 == 9)
+                                : std::find(valid_names.begin(), valid_names.end(), names[i]) != valid_names.end();
+      Split& s = is_valid ? d->valid : d->train;
+      s.demos++;
+      const int64_t start = static_cast<int64_t>(s.mask.size());
+      const int64_t n = static_cast<int64_t>(rec->actions.size());
+      for (int64_t t = 0; t < n; ++t) {
+        auto f = LowDimFeatures(rec->observations[t].low_dim, max_objects);
+        if (!f.ok()) return absl::InvalidArgumentError(absl::StrCat(path, " ", names[i], " step ", t, ": ", f.status().message()));
+        s.feats.insert(s.feats.end(), f->begin(), f->end());
+        for (double a : rec->actions[t]) s.actions.push_back(static_cast<float>(a));
+        const int m = rec->train_mask.empty() ? 1 : rec->train_mask[t];
+        s.mask.push_back(m);
+        s.end.push_back(start + n);
+        s.task.push_back(task);
+        if (m) s.samples.push_back(start + t);
+      }
+    }
+  }
+  if (d->train.samples.empty()) return absl::InvalidArgumentError("the data holds no training targets");
+  if (d->valid.samples.empty()) {
+    // Tiny datasets: validate on the training split rather than not at all.
+    d->valid = d->train;
+  }
+  return absl::OkStatus();
+}
+
+Normalizer ComputeNormalizer(const Split& s, int F, int A) {
+  Normalizer n;
+  auto stats = [&](const std::vector<float>& v, int dim, std::vector<float>* mean, std::vector<float>* std) {
+    std::vector<double> sum(dim, 0), sq(dim, 0);
+    for (int64_t i : s.samples) {
+      for (int k = 0; k < dim; ++k) {
+        const double x = v[i * dim + k];
+        sum[k] += x;
+        sq[k] += x * x;
+      }
+    }
+    const double cnt = static_cast<double>(s.samples.size());
+    for (int k = 0; k < dim; ++k) {
+      const double m = sum[k] / cnt;
+      const double var = std::max(0.0, sq[k] / cnt - m * m);
+      mean->push_back(static_cast<float>(m));
+      // Near-constant dimensions (unused object slots, a fixed orientation) are left unscaled.
+      std->push_back(static_cast<float>(std::sqrt(var) < 1e-3 ? 1.0 : std::sqrt(var)));
+    }
+  };
+  stats(s.feats, F, &n.obs_mean, &n.obs_std);
+  stats(s.actions, A, &n.act_mean, &n.act_std);
+  return n;
+}
+
+struct Batch {
+  torch::Tensor x, y, w, task;
+};
+
+Batch MakeBatch(const Split& s, const std::vector<int64_t>& idx, int F, int K, int A, const torch::Tensor& obs_mean,
+                const torch::Tensor& obs_std, const torch::Tensor& act_mean, const torch::Tensor& act_std) {
+  const int64_t B = static_cast<int64_t>(idx.size());
+  torch::Tensor x = torch::empty({B, F}), y = torch::zeros({B, K * A}), w = torch::zeros({B, K * A});
+  torch::Tensor task = torch::empty({B}, torch::kLong);
+  float *px = x.data_ptr<float>(), *py = y.data_ptr<float>(), *pw = w.data_ptr<float>();
+  int64_t* pt = task.data_ptr<int64_t>();
+  for (int64_t b = 0; b < B; ++b) {
+    const int64_t g = idx[b];
+    std::copy(s.feats.begin() + g * F, s.feats.begin() + (g + 1) * F, px + b * F);
+    pt[b] = s.task[g];
+    for (int k = 0; k < K; ++k) {
+      const int64_t t = g + k;
+      if (t >= s.end[g] || !s.mask[t]) continue;  // past the demo's end or not a target: weight 0
+      for (int a = 0; a < A; ++a) {
+        py[b * K * A + k * A + a] = s.actions[t * A + a];
+        pw[b * K * A + k * A + a] = 1.0f;
+      }
+    }
+  }
+  x = (x - obs_mean) / obs_std;
+  y = ((y - act_mean) / act_std) * w;
+  return {x, y, w, task};
+}
+
+}  // namespace
+
+absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
+  if (o.out_dir.empty()) return absl::InvalidArgumentError("no --out directory");
+  if (o.steps < 1 || o.batch_size < 1 || !(o.lr > 0)) return absl::InvalidArgumentError("steps, batch size and lr must be positive");
+  const bool adapter_mode = !o.backbone_dir.empty();
+  if (adapter_mode && o.adapter_name.empty()) return absl::InvalidArgumentError("--adapter NAME is required with --backbone");
+  if (adapter_mode && (o.rank < 1 || !(o.alpha > 0))) return absl::InvalidArgumentError("--rank and alpha must be positive");
+  torch::set_num_threads(std::max(1, o.num_threads));
+  const double t_start = NowS();
+  TrainReport report;
+  try {
+    // The network: a new backbone, or the stored one (frozen) with a fresh adapter.
+    ModelConfig config = o.model;
+    std::unique_ptr<VlaNet> net;
+    if (adapter_mode) {
+      auto text = ReadFileToString((fs::path(o.backbone_dir) / kModelConfigFile).string());
+      if (!text.ok()) return text.status();
+      auto c = ParseModelConfig(*text, o.backbone_dir);
+      if (!c.ok()) return c.status();
+      config = *c;
+    }
+    Data data;
+    if (auto s = LoadData(o, config.max_objects, &data); !s.ok()) return s;
+    const int F = config.FeatureDim(), K = config.chunk, A = config.action_dim;
+    if (!adapter_mode) config.norm = ComputeNormalizer(data.train, F, A);
+    torch::manual_seed(o.seed);
+    net = std::make_unique<VlaNet>(config);
+    if (adapter_mode) {
+      auto w = ReadSafetensors((fs::path(o.backbone_dir) / kModelWeightsFile).string());
+      if (!w.ok()) return w.status();
+      if (auto s = net->FromSafetensors(*w); !s.ok()) return s;
+    }
+    const Normalizer& nz = config.norm;
+    auto row = [](const std::vector<float>& v) {
+      return torch::from_blob(const_cast<float*>(v.data()), {1, static_cast<int64_t>(v.size())}, torch::kFloat).clone();
+    };
+    const torch::Tensor obs_mean = row(nz.obs_mean), obs_std = row(nz.obs_std);
+    const torch::Tensor act_mean = row(nz.act_mean).repeat({1, K}), act_std = row(nz.act_std).repeat({1, K});
+
+    TorchAdapter adapter;
+    std::vector<torch::Tensor> trainable;
+    std::map<std::string, torch::Tensor*> named;  // checkpointed tensors
+    if (adapter_mode) {
+      adapter = internal::NewTrainableAdapter(*net, ModelConfig::LoraTargets(), o.rank, o.alpha, o.lora_dropout);
+      for (auto& [m, w] : adapter.modules) {
+        trainable.push_back(w.A);
+        trainable.push_back(w.B);
+        named[m + ".lora_A.weight"] = &w.A;
+        named[m + ".lora_B.weight"] = &w.B;
+      }
+    } else {
+      for (auto& [n, t] : net->params()) {
+        t.set_requires_grad(true);
+        trainable.push_back(t);
+        named[n] = &t;
+      }
+    }
+    for (const auto& t : trainable) report.trainable_parameters += t.numel();
+    std::vector<AdapterRows> rows;
+    if (adapter_mode) rows.push_back({&adapter, torch::Tensor()});
+
+    // Instruction tokens per task.
+    std::vector<int64_t> tok;
+    for (const auto& s : data.instructions) {
+      auto t = Tokenize(s, config.vocab_size, config.max_tokens);
+      tok.insert(tok.end(), t.begin(), t.end());
+    }
+    const torch::Tensor tokens =
+        torch::from_blob(tok.data(), {static_cast<int64_t>(data.instructions.size()), config.max_tokens}, torch::kLong).clone();
+
+    torch::optim::Adam optimizer(trainable, torch::optim::AdamOptions(o.lr));
+    fs::create_directories(o.out_dir);
+    const fs::path ckpt = fs::path(o.out_dir) / "checkpoint";
+    int start_step = 0;
+    if (o.resume && fs::exists(ckpt / "state.json")) {
+      auto st = ReadFileToString((ckpt / "state.json").string());
+      if (!st.ok()) return st.status();
+      const json j = json::parse(*st);
+      start_step = j.at("step").get<int>();
+      auto params = ReadSafetensors((ckpt / "trainable.safetensors").string());
+      if (!params.ok()) return params.status();
+      torch::NoGradGuard g;
+      for (auto& [n, t] : named) {
+        auto it = params->tensors.find(n);
+        if (it == params->tensors.end()) return absl::InvalidArgumentError(absl::StrCat("checkpoint lacks ", n));
+        auto v = internal::FromRaw(it->second);
+        if (!v.ok()) return v.status();
+        t->copy_(*v);
+      }
+      torch::load(optimizer, (ckpt / "optimizer.pt").string());
+      report.resumed_from = start_step;
+    }
+
+    auto loss_of = [&](const Batch& b, bool training) {
+      torch::Tensor lang_all = net->EncodeInstruction(tokens);
+      torch::Tensor lang = lang_all.index_select(0, b.task);
+      torch::Tensor pred = net->Forward(b.x, lang, rows, training);
+      return ((pred - b.y).abs() * b.w).sum() / b.w.sum().clamp_min(1.0);
+    };
+    auto valid_loss = [&]() {
+      torch::NoGradGuard g;
+      const auto& vs = data.valid.samples;
+      const int64_t n = std::min<int64_t>(vs.size(), 8192);
+      double total = 0;
+      int64_t count = 0;
+      for (int64_t i0 = 0; i0 < n; i0 += 1024) {
+        std::vector<int64_t> idx;
+        for (int64_t i = i0; i < std::min(n, i0 + 1024); ++i) idx.push_back(vs[i * vs.size() / n]);
+        Batch b = MakeBatch(data.valid, idx, F, K, A, obs_mean, obs_std, act_mean, act_std);
+        total += loss_of(b, false).item<double>() * idx.size();
+        count += idx.size();
+      }
+      return total / count;
+    };
+    auto save = [&](int step) -> absl::Status {
+      torch::NoGradGuard g;
+      if (adapter_mode) {
+        LoraConfig lc;
+        lc.r = o.rank;
+        lc.lora_alpha = o.alpha;
+        lc.lora_dropout = o.lora_dropout;
+        lc.target_modules = ModelConfig::LoraTargets();
+        lc.base_model_name_or_path = fs::weakly_canonical(o.backbone_dir).filename().string();
+        lc.task_id = data.task_ids.size() == 1 ? data.task_ids[0] : "";
+        lc.reset_object = o.reset_object;
+        lc.instruction = data.instructions.size() == 1 ? data.instructions[0] : "";
+        if (auto s = WritePeftAdapter(o.out_dir, internal::ToLoraAdapter(adapter, lc)); !s.ok()) return s;
+      } else {
+        if (auto s = WriteSafetensors((fs::path(o.out_dir) / kModelWeightsFile).string(), net->ToSafetensors()); !s.ok()) return s;
+        if (auto s = WriteFileAtomically((fs::path(o.out_dir) / kModelConfigFile).string(), ModelConfigToJson(config)); !s.ok()) return s;
+      }
+      fs::create_directories(ckpt);
+      SafetensorsFile f;
+      for (auto& [n, t] : named) f.tensors[n] = internal::ToRaw(*t);
+      if (auto s = WriteSafetensors((ckpt / "trainable.safetensors").string(), f); !s.ok()) return s;
+      const std::string opt_tmp = (ckpt / "optimizer.pt.tmp").string();
+      torch::save(optimizer, opt_tmp);
+      fs::rename(opt_tmp, ckpt / "optimizer.pt");
+      return WriteFileAtomically((ckpt / "state.json").string(), json({{"step", step}, {"seed", o.seed}}).dump() + "\n");
+    };
+
+    report.train_samples = data.train.samples.size();
+    report.valid_samples = data.valid.samples.size();
+    report.train_demos = data.train.demos;
+    report.valid_demos = data.valid.demos;
+    double last_valid = std::numeric_limits<double>::quiet_NaN();
+    std::vector<double> losses;
+    const auto& ts = data.train.samples;
+    for (int step = start_step; step < o.steps; ++step) {
+      // Batches and dropout depend only on (seed, step), so a resumed run continues exactly.
+      std::mt19937_64 rng(o.seed * 0x9E3779B97F4A7C15ull + static_cast<uint64_t>(step) + 1);
+      torch::manual_seed(o.seed * 1000003ull + static_cast<uint64_t>(step));
+      std::uniform_int_distribution<int64_t> pick(0, static_cast<int64_t>(ts.size()) - 1);
+      std::vector<int64_t> idx(o.batch_size);
+      for (auto& i : idx) i = ts[pick(rng)];
+      Batch b = MakeBatch(data.train, idx, F, K, A, obs_mean, obs_std, act_mean, act_std);
+      optimizer.zero_grad();
+      torch::Tensor loss = loss_of(b, true);
+      loss.backward();
+      optimizer.step();
+      const double lv = loss.item<double>();
+      losses.push_back(lv);
+      if ((step + 1) % o.eval_every == 0 || step + 1 == o.steps) last_valid = valid_loss();
+      if (o.on_step) o.on_step(step + 1, o.steps, lv, last_valid);
+      if ((step + 1) % o.checkpoint_every == 0 || step + 1 == o.steps) {
+        if (auto s = save(step + 1); !s.ok()) return s;
+      }
+    }
+    auto mean_of = [&](size_t from, size_t to) {
+      double s = 0;
+      for (size_t i = from; i < to; ++i) s += losses[i];
+      return to > from ? s / (to - from) : 0.0;
+    };
+    const size_t n = losses.size(), w = std::min<size_t>(100, n);
+    report.steps = o.steps;
+    report.first_loss = mean_of(0, w);
+    report.final_loss = mean_of(n - w, n);
+    report.valid_loss = std::isnan(last_valid) ? valid_loss() : last_valid;
+    report.seconds = NowS() - t_start;
+    const json log = {{"steps", report.steps},           {"resumed_from", report.resumed_from},
+                      {"train_demos", report.train_demos}, {"valid_demos", report.valid_demos},
+                      {"train_samples", report.train_samples}, {"valid_samples", report.valid_samples},
+                      {"first_loss", report.first_loss}, {"final_loss", report.final_loss},
+                      {"valid_loss", report.valid_loss}, {"seconds", report.seconds},
+                      {"batch_size", o.batch_size},      {"lr", o.lr}, {"seed", o.seed},
+                      {"data", o.data_paths},            {"trainable_parameters", report.trainable_parameters},
+                      {"rank", adapter_mode ? o.rank : 0}, {"threads", o.num_threads}};
+    if (auto s = WriteFileAtomically((fs::path(o.out_dir) / "training_log.json").string(), log.dump(1) + "\n"); !s.ok()) return s;
+  } catch (const c10::Error& e) {
+    return absl::InternalError(absl::StrCat("libtorch: ", e.what_without_backtrace()));
+  } catch (const json::exception& e) {
+    return absl::InvalidArgumentError(absl::StrCat("checkpoint state: ", e.what()));
+  }
+  return report;
+}
+
+}  // namespace flare::policy

@@ -1,0 +1,243 @@
+// The policy runtime without gRPC: training on a tiny dataset fits it (and respects the training
+// mask, resumes exactly, is deterministic), adapters train on a frozen backbone and load into the
+// registry, every bad input gets its status with the registry unchanged, and concurrent sessions on
+// different adapters stay isolated through the batcher.
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
+#include <atomic>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <random>
+#include <thread>
+
+#include "core/data/episode.h"
+#include "core/data/hdf5_writer.h"
+#include "core/policy/adapter.h"
+#include "core/policy/batcher.h"
+#include "core/policy/policy.h"
+#include "core/policy/safetensors.h"
+#include "core/policy/trainer.h"
+#include "tests/tools/policy_fixture.h"
+
+namespace flare::policy {
+namespace {
+
+using namespace flare::policy::testing;
+
+namespace fs = std::filesystem;
+using ::testing::HasSubstr;
+
+// One trained backbone and two adapters shared by the tests below (trained once).
+class TrainedModel : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    data_ = new std::string(WriteDataset("base", 20, 0.0, 0.9));
+    shifted_ = new std::string(WriteDataset("shifted", 20, 0.5));
+    model_ = new std::string(Fresh("model"));
+    auto r = Train(SmallOptions(*data_, *model_, 600));
+    ASSERT_TRUE(r.ok()) << r.status();
+    report_ = new TrainReport(*r);
+    TrainOptions a = SmallOptions(*shifted_, *model_ + "/adapters/shifted", 400);
+    a.backbone_dir = *model_;
+    a.adapter_name = "shifted";
+    a.rank = 4;
+    a.alpha = 8;
+    auto ra = Train(a);
+    ASSERT_TRUE(ra.ok()) << ra.status();
+    adapter_report_ = new TrainReport(*ra);
+    a.out_dir = *model_ + "/adapters/shifted_r2";
+    a.rank = 2;
+    a.alpha = 4;
+    a.steps = 100;
+    ASSERT_TRUE(Train(a).ok());
+  }
+  static std::string *data_, *shifted_, *model_;
+  static TrainReport *report_, *adapter_report_;
+};
+std::string *TrainedModel::data_, *TrainedModel::shifted_, *TrainedModel::model_;
+TrainReport *TrainedModel::report_, *TrainedModel::adapter_report_;
+
+TEST_F(TrainedModel, TrainingDrivesTheLossDownAndFitsTheData) {
+  EXPECT_LT(report_->final_loss, 0.35 * report_->first_loss) << report_->first_loss << " -> " << report_->final_loss;
+  EXPECT_LT(report_->valid_loss, 0.35 * report_->first_loss);
+  // 18 training demos (every tenth is held out) of 30 steps, a third of them masked.
+  EXPECT_EQ(report_->train_demos, 18);
+  EXPECT_EQ(report_->valid_demos, 2);
+  EXPECT_EQ(report_->train_samples, 18 * 20);
+  auto policy = Policy::Load(*model_);
+  ASSERT_TRUE(policy.ok()) << policy.status();
+  double err = 0;
+  for (double x : {-0.2, 0.0, 0.2}) {
+    InferRequest r = Request(kBaseAdapterId, x);
+    auto res = (*policy)->Infer(r);
+    ASSERT_TRUE(res.ok()) << res.status();
+    ASSERT_EQ(res->chunk.size(), 3u);
+    sim::Observation o;
+    o.low_dim = r.low_dim;
+    const sim::Action want = SyntheticAction(o, 0.0);
+    for (int k = 0; k < 3; ++k) err = std::max(err, std::fabs(res->chunk[0][k] - want[k]));
+  }
+  // Masked steps carry 0.9: had they been targets, the first action would be pulled toward it.
+  EXPECT_LT(err, 0.15);
+}
+
+TEST_F(TrainedModel, SameSeedGivesTheSameModelAndResumeContinuesExactly) {
+  const std::string a = Fresh("det_a"), b = Fresh("det_b");
+  TrainOptions o = SmallOptions(*data_, a, 200);
+  ASSERT_TRUE(Train(o).ok());
+  o.out_dir = b;
+  o.steps = 100;  // stop half-way (a checkpoint at 100) ...
+  ASSERT_TRUE(Train(o).ok());
+  o.steps = 200;  // ... and resume to 200
+  o.resume = true;
+  auto r = Train(o);
+  ASSERT_TRUE(r.ok());
+  EXPECT_EQ(r->resumed_from, 100);
+  EXPECT_EQ(ReadBytes(a + "/model.safetensors"), ReadBytes(b + "/model.safetensors"));
+}
+
+TEST_F(TrainedModel, AdapterTrainsOnTheFrozenBackboneAndLoads) {
+  EXPECT_LT(adapter_report_->final_loss, 0.5 * adapter_report_->first_loss);
+  EXPECT_EQ(adapter_report_->trainable_parameters, 4 * ((128 + 64) + (64 + 64) + (64 + 64) + (64 + 21)));
+  auto cfg = ReadFileToString(*model_ + "/adapters/shifted/adapter_config.json");
+  ASSERT_TRUE(cfg.ok());
+  EXPECT_THAT(*cfg, HasSubstr("\"peft_type\": \"LORA\""));
+  auto policy = Policy::Load(*model_);
+  ASSERT_TRUE(policy.ok()) << policy.status();
+  auto list = (*policy)->ListAdapters();
+  ASSERT_EQ(list.size(), 2u);
+  EXPECT_EQ(list[0].adapter_id, "shifted");
+  EXPECT_EQ(list[0].rank, 4);
+  EXPECT_EQ(list[0].instruction, "reach the cube");
+  // The adapter learnt the +0.5 shift of the first three action dimensions.
+  auto base = (*policy)->Infer(Request(kBaseAdapterId, 0.0));
+  auto shifted = (*policy)->Infer(Request("shifted", 0.0));
+  ASSERT_TRUE(base.ok() && shifted.ok());
+  EXPECT_NEAR(shifted->chunk[0][1] - base->chunk[0][1], 0.5, 0.2);
+  // Merged inference matches the unmerged path.
+  ASSERT_TRUE((*policy)->Merge("shifted").ok());
+  auto merged = (*policy)->Infer(Request("shifted", 0.0));
+  ASSERT_TRUE(merged.ok());
+  for (int d = 0; d < 7; ++d) EXPECT_NEAR(merged->chunk[0][d], shifted->chunk[0][d], 1e-4);
+}
+
+TEST_F(TrainedModel, BadObservationsGetInvalidArgument) {
+  auto policy = Policy::Load(*model_);
+  ASSERT_TRUE(policy.ok());
+  InferRequest missing = Request("shifted", 0);
+  missing.low_dim.erase("object");
+  InferRequest wrong = Request("shifted", 0);
+  wrong.low_dim["robot0_eef_pos"] = {1, 2};
+  InferRequest nan = Request("shifted", 0);
+  nan.low_dim["robot0_gripper_qpos"][1] = std::nan("");
+  InferRequest unknown = Request("nope", 0);
+  auto results = (*policy)->InferBatch({missing, wrong, nan, unknown, Request("shifted", 0)});
+  EXPECT_EQ(results[0].status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(results[0].status().message()), HasSubstr("lacks low_dim key 'object'"));
+  EXPECT_EQ(results[1].status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(results[1].status().message()), HasSubstr("'robot0_eef_pos' has 2 values, expected 3"));
+  EXPECT_EQ(results[2].status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(results[2].status().message()), HasSubstr("non-finite"));
+  EXPECT_EQ(results[3].status().code(), absl::StatusCode::kNotFound);
+  EXPECT_THAT(std::string(results[3].status().message()), HasSubstr("adapter 'nope' is not loaded"));
+  ASSERT_TRUE(results[4].ok()) << "a valid row in the same batch still runs";
+  EXPECT_EQ(results[4]->batch_size, 1);
+}
+
+TEST_F(TrainedModel, BadAdapterLoadsLeaveTheRegistryUnchanged) {
+  PolicyOptions po;
+  po.load_all_adapters = false;
+  auto policy = Policy::Load(*model_, po);
+  ASSERT_TRUE(policy.ok());
+  ASSERT_TRUE((*policy)->LoadAdapter("s", "shifted").ok());
+  auto code_of = [&](const std::string& id, const std::string& path, bool replace = false) {
+    return (*policy)->LoadAdapter(id, path, replace).status().code();
+  };
+  EXPECT_EQ(code_of("s", "shifted"), absl::StatusCode::kAlreadyExists);
+  EXPECT_EQ(code_of("x", "../../etc"), absl::StatusCode::kPermissionDenied);
+  EXPECT_EQ(code_of("x", "/etc"), absl::StatusCode::kPermissionDenied);
+  EXPECT_EQ(code_of("x", "missing"), absl::StatusCode::kNotFound);
+  EXPECT_EQ(code_of("base", "shifted"), absl::StatusCode::kInvalidArgument);
+  // Corrupt weights, and an adapter whose layers do not fit (hidden 32 instead of 64).
+  const std::string root = (*policy)->adapter_root();
+  fs::create_directories(root + "/corrupt");
+  fs::copy_file(root + "/shifted/adapter_config.json", root + "/corrupt/adapter_config.json",
+                fs::copy_options::overwrite_existing);
+  std::ofstream(root + "/corrupt/adapter_model.safetensors") << "\x08\0\0\0\0\0\0\0garbage!";
+  auto corrupt = (*policy)->LoadAdapter("x", "corrupt");
+  EXPECT_EQ(corrupt.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(corrupt.status().message()), HasSubstr("adapter_model.safetensors"));
+  LoraAdapter small;
+  small.config.r = 2;
+  small.config.lora_alpha = 2;
+  small.config.target_modules = ModelConfig::LoraTargets();
+  small.modules["trunk.fc1"] = LoraFactors{32, 32, std::vector<float>(64, 0.f), std::vector<float>(64, 0.f)};
+  ASSERT_TRUE(WritePeftAdapter(root + "/misfit", small).ok());
+  auto misfit = (*policy)->LoadAdapter("x", "misfit");
+  EXPECT_EQ(misfit.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(std::string(misfit.status().message()), HasSubstr("'trunk.fc1' is [out=32, in=32]"));
+  small.modules.clear();
+  small.modules["obs_enc.fc0"] = LoraFactors{29, 64, std::vector<float>(58, 0.f), std::vector<float>(128, 0.f)};
+  small.config.target_modules = {"obs_enc.fc0"};
+  ASSERT_TRUE(WritePeftAdapter(root + "/unknown_module", small).ok());
+  EXPECT_EQ(code_of("x", "unknown_module"), absl::StatusCode::kFailedPrecondition);
+  fs::remove_all(root + "/corrupt");
+  fs::remove_all(root + "/misfit");
+  fs::remove_all(root + "/unknown_module");
+  auto list = (*policy)->ListAdapters();
+  ASSERT_EQ(list.size(), 1u);
+  EXPECT_EQ(list[0].adapter_id, "s");
+  EXPECT_EQ((*policy)->UnloadAdapter("x").code(), absl::StatusCode::kNotFound);
+}
+
+TEST_F(TrainedModel, ConcurrentSessionsOnDifferentAdaptersStayIsolated) {
+  auto policy = Policy::Load(*model_);
+  ASSERT_TRUE(policy.ok());
+  const std::vector<std::string> adapters = {kBaseAdapterId, "shifted", "shifted_r2", "shifted"};
+  std::vector<ActionChunk> expected;
+  for (size_t s = 0; s < 8; ++s) {
+    auto r = (*policy)->Infer(Request(adapters[s % 4], 0.05 * s));
+    ASSERT_TRUE(r.ok());
+    expected.push_back(r->chunk);
+  }
+  BatcherOptions bo;
+  bo.max_batch = 8;
+  bo.max_delay = absl::Milliseconds(2);
+  Batcher batcher(policy->get(), bo);
+  std::atomic<int> mismatches{0}, errors{0}, max_batch{0};
+  std::atomic<bool> stop{false};
+  // Meanwhile another adapter is loaded and unloaded over and over: running sessions must not notice.
+  std::thread churn([&] {
+    while (!stop) {
+      (void)(*policy)->LoadAdapter("churn", "shifted_r2", true);
+      (void)(*policy)->UnloadAdapter("churn");
+    }
+  });
+  std::vector<std::thread> sessions;
+  for (int s = 0; s < 8; ++s) {
+    sessions.emplace_back([&, s] {
+      for (int i = 0; i < 25; ++i) {
+        auto r = batcher.Infer(Request(adapters[s % 4], 0.05 * s));
+        if (!r.ok()) {
+          ++errors;
+          continue;
+        }
+        max_batch = std::max(max_batch.load(), r->batch_size);
+        for (size_t k = 0; k < r->chunk.size(); ++k)
+          for (int d = 0; d < 7; ++d)
+            if (std::fabs(r->chunk[k][d] - expected[s][k][d]) > 1e-4) ++mismatches;
+      }
+    });
+  }
+  for (auto& t : sessions) t.join();
+  stop = true;
+  churn.join();
+  EXPECT_EQ(errors, 0);
+  EXPECT_EQ(mismatches, 0);
+  EXPECT_GT(max_batch, 1) << "requests from different sessions and adapters shared batches";
+}
+
+}  // namespace
+}  // namespace flare::policy
