@@ -1,0 +1,90 @@
+// One closed-loop FLARE episode: the policy drives the simulator at 20 Hz (simulated) with action
+// chunks; an asynchronous monitor watches; the recovery state machine swaps the task adapter for a
+// reset skill's adapter and back. Pure C++ over the links of links.h.
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <map>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "core/orchestrator/links.h"
+#include "core/orchestrator/recovery_fsm.h"
+#include "core/sim/task_spec.h"
+
+namespace flare::orch {
+
+// The methods of the paper's tables.
+enum class Method { kBase, kRetry, kFlare, kResetOnly, kOracle };
+const char* MethodName(Method m);
+absl::StatusOr<Method> ParseMethod(const std::string& name);
+// Whether the method runs the monitor and reset skills.
+bool MethodUsesMonitor(Method m);
+
+struct ScheduledFault {
+  int step = 0;
+  sim::Fault fault;
+};
+
+struct EpisodeSpec {
+  std::string task_id;
+  Method method = Method::kRetry;
+  int trial = 0;
+  uint64_t seed = 0;
+  std::string task_adapter_id;
+  std::map<std::string, std::string> reset_adapter_ids;  // object -> adapter
+  int horizon_steps = 0;                                  // 0: the task's horizon
+  std::vector<ScheduledFault> faults;
+};
+
+struct RunnerOptions {
+  // Actions executed from each chunk before asking the policy again (1 = re-plan every step).
+  int replan_every_steps = 4;
+  // A frame goes to the monitor every this many control steps.
+  int monitor_every_steps = 5;
+  // Hysteresis: an OOD reset starts only after this many consecutive verdicts naming the same
+  // object; "scene valid" ends a reset after this many as well.
+  int confirm_verdicts = 2;
+  int reset_budget_steps = 150;  // steps a reset skill may run before control returns to the task
+  int max_resets = 3;            // resets per episode
+  // Lockstep: wait for the verdict of each frame before the next control step (reproducible
+  // episodes, used with the in-process oracle). Otherwise control never waits for the monitor.
+  bool monitor_lockstep = false;
+  double monitor_timeout_s = 5.0;  // a verdict slower than this marks the monitor unavailable
+  int images_px = 84;              // monitor frames
+};
+
+// Per-step hook (videos, metrics). `mode` and `adapter` are those that produced the action.
+struct StepInfo {
+  int step = 0;
+  Mode mode = Mode::kTask;
+  std::string adapter_id;
+  std::string last_verdict;
+  bool success = false;
+};
+using StepHook = std::function<void(const StepInfo&)>;
+
+struct EpisodeOutcome {
+  bool success = false;
+  FailureReason failure_reason = FailureReason::kNone;
+  int steps = 0;
+  int resets_started = 0;
+  int resets_succeeded = 0;
+  int adapter_swaps = 0;
+  bool monitor_unavailable = false;  // some verdict timed out or failed; the task went on
+  std::vector<FsmEvent> events;
+  // Latencies per call, in milliseconds.
+  std::vector<double> policy_ms, sim_ms, monitor_ms, control_step_ms;
+  double wall_s = 0;
+};
+
+// Runs one episode. `monitor` may be null for methods without one. A link error in the sim or the
+// policy ends the run with that status (the farm decides whether to retry it elsewhere); monitor
+// errors only mark the monitor unavailable.
+absl::StatusOr<EpisodeOutcome> RunEpisode(const EpisodeSpec& spec, const sim::TaskSpec& task, SimLink& sim,
+                                          PolicyLink& policy, MonitorLink* monitor, const RunnerOptions& options,
+                                          const StepHook& hook = nullptr);
+
+}  // namespace flare::orch

@@ -1,0 +1,48 @@
+// Results per (task, method) from stored episodes, and their renderings: a Markdown table shaped
+// like the paper's Table 1 (methods as rows, tasks as columns, the mean last), JSON, CSV, and a
+// PNG bar chart with the Wilson intervals.
+#pragma once
+
+#include <string>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "core/orchestrator/results_db.h"
+
+namespace flare::orch {
+
+struct CellSummary {
+  std::string task_id;
+  std::string method;
+  int episodes = 0;   // success + failure (errors are not counted)
+  int successes = 0;
+  int errors = 0;     // episodes that ended in a service error after all retries
+  double rate = 0;
+  double wilson_lo = 0, wilson_hi = 0;  // 95%
+  double mean_steps = 0;
+  int resets_started = 0;
+  int resets_succeeded = 0;
+  // Successes with a fault injected and no reset: the retry-capable policy recovered by itself.
+  int recoveries_without_reset = 0;
+  int infra_retries = 0;
+  int monitor_unavailable = 0;  // episodes in which the monitor timed out or failed at least once
+};
+
+// In the order tasks and methods first appear in `rows`.
+std::vector<CellSummary> Summarize(const std::vector<EpisodeRow>& rows);
+
+// Methods as rows, tasks as columns plus the mean over tasks: "rate% [lo, hi]" per cell.
+std::string MarkdownTable(const std::vector<CellSummary>& cells);
+// A detail table: one row per (task, method) with every count.
+std::string MarkdownDetail(const std::vector<CellSummary>& cells);
+std::string SummaryJson(const std::vector<CellSummary>& cells);
+std::string SummaryCsv(const std::vector<CellSummary>& cells);
+
+// Writes a grouped bar chart (tasks on x, one bar per method, Wilson intervals as whiskers).
+absl::Status WriteBarChartPng(const std::vector<CellSummary>& cells, const std::string& title,
+                              const std::string& path);
+
+// Writes `content` to `path` through a temporary file and a rename.
+absl::Status WriteFileAtomic(const std::string& path, const std::string& content);
+
+}  // namespace flare::orch

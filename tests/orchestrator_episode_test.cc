@@ -1,0 +1,218 @@
+// The closed-loop episode runner against the in-process simulator with test doubles for the
+// policy and the monitor.
+#include "core/orchestrator/episode.h"
+
+#include <gtest/gtest.h>
+
+#include "core/orchestrator/inprocess.h"
+#include "core/sim/task_spec.h"
+#include "tests/orchestrator_fakes.h"
+
+namespace flare::orch {
+namespace {
+
+using testing::DyingSim;
+using testing::ExpertPolicy;
+using testing::ScriptedMonitor;
+using testing::Verdict;
+using K = MonitorVerdict::Kind;
+
+sim::TaskSpec Task(const std::string& id) { return *sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), id); }
+
+EpisodeSpec Spec(const std::string& task, Method m) {
+  EpisodeSpec s;
+  s.task_id = task;
+  s.method = m;
+  s.seed = 3;
+  s.task_adapter_id = task + "_retry";
+  s.reset_adapter_ids = {{"cubeA", "reset_cubeA"}};
+  return s;
+}
+
+RunnerOptions Lockstep() {
+  RunnerOptions o;
+  o.monitor_lockstep = true;
+  o.monitor_every_steps = 5;
+  o.confirm_verdicts = 2;
+  return o;
+}
+
+TEST(EpisodeTest, ExpertPolicyReachesSuccessWithoutMonitor) {
+  InProcessSim sim(sim::DefaultTaskConfigDir());
+  ExpertPolicy policy(&sim);
+  absl::StatusOr<EpisodeOutcome> out = RunEpisode(Spec("stack_d0", Method::kRetry), Task("stack_d0"), sim, policy,
+                                                  nullptr, RunnerOptions{});
+  ASSERT_TRUE(out.ok()) << out.status();
+  EXPECT_TRUE(out->success);
+  EXPECT_EQ(out->failure_reason, FailureReason::kNone);
+  ASSERT_EQ(out->events.size(), 2u);
+  EXPECT_EQ(out->events[0].to, Mode::kTask);
+  EXPECT_EQ(out->events[1].to, Mode::kSuccess);
+  EXPECT_EQ(out->events[1].sim_step, out->steps);
+  EXPECT_EQ(out->resets_started, 0);
+  EXPECT_EQ(static_cast<int>(out->control_step_ms.size()), out->steps);
+}
+
+TEST(EpisodeTest, ConfirmedVerdictSwapsToTheResetAdapterAndBack) {
+  InProcessSim sim(sim::DefaultTaskConfigDir());
+  ExpertPolicy policy(&sim);
+  // Frames 0..: continue, reset cubeA x2 (confirmed at the third frame), then valid x2.
+  ScriptedMonitor monitor({Verdict(K::kContinue), Verdict(K::kReset, "cubeA"), Verdict(K::kReset, "cubeA"),
+                           Verdict(K::kSceneValid), Verdict(K::kSceneValid), Verdict(K::kContinue)});
+  absl::StatusOr<EpisodeOutcome> out =
+      RunEpisode(Spec("stack_d0", Method::kFlare), Task("stack_d0"), sim, policy, &monitor, Lockstep());
+  ASSERT_TRUE(out.ok()) << out.status();
+  EXPECT_EQ(out->resets_started, 1);
+  EXPECT_EQ(out->resets_succeeded, 1);
+  EXPECT_EQ(out->adapter_swaps, 2);
+  // The verdict of the frame at step 10 confirms; the reset adapter acts from step 10 until the
+  // second "valid" verdict (frame at step 20).
+  ASSERT_GE(out->events.size(), 5u);
+  EXPECT_EQ(out->events[1].trigger, Trigger::kOodConfirmed);
+  EXPECT_EQ(out->events[1].sim_step, 10);
+  EXPECT_EQ(out->events[1].object, "cubeA");
+  EXPECT_EQ(out->events[2].to, Mode::kReset);
+  EXPECT_EQ(out->events[3].trigger, Trigger::kSceneValid);
+  EXPECT_EQ(out->events[3].sim_step, 20);
+  EXPECT_EQ(out->events[4].to, Mode::kTask);
+  ASSERT_GT(policy.adapters.size(), 21u);
+  EXPECT_EQ(policy.adapters[9], "stack_d0_retry");
+  EXPECT_EQ(policy.adapters[10], "reset_cubeA");
+  EXPECT_EQ(policy.adapters[19], "reset_cubeA");
+  EXPECT_EQ(policy.adapters[20], "stack_d0_retry");
+  // The monitor was asked "is the scene valid" while the reset ran.
+  EXPECT_FALSE(monitor.resetting_seen[2]);
+  EXPECT_TRUE(monitor.resetting_seen[3]);
+}
+
+TEST(EpisodeTest, ASingleVerdictDoesNotTriggerAReset) {
+  InProcessSim sim(sim::DefaultTaskConfigDir());
+  ExpertPolicy policy(&sim);
+  ScriptedMonitor monitor({Verdict(K::kReset, "cubeA"), Verdict(K::kContinue), Verdict(K::kReset, "cubeA"),
+                           Verdict(K::kContinue)});
+  absl::StatusOr<EpisodeOutcome> out =
+      RunEpisode(Spec("stack_d0", Method::kFlare), Task("stack_d0"), sim, policy, &monitor, Lockstep());
+  ASSERT_TRUE(out.ok()) << out.status();
+  EXPECT_EQ(out->resets_started, 0);
+  EXPECT_TRUE(out->success);
+}
+
+TEST(EpisodeTest, ResetBudgetReturnsToTaskThenTheResetLimitEndsTheEpisode) {
+  InProcessSim sim(sim::DefaultTaskConfigDir());
+  ExpertPolicy policy(&sim);
+  ScriptedMonitor monitor({Verdict(K::kReset, "cubeA")});  // forever OOD
+  RunnerOptions o = Lockstep();
+  o.reset_budget_steps = 12;
+  o.max_resets = 2;
+  absl::StatusOr<EpisodeOutcome> out =
+      RunEpisode(Spec("stack_d0", Method::kFlare), Task("stack_d0"), sim, policy, &monitor, o);
+  ASSERT_TRUE(out.ok()) << out.status();
+  EXPECT_FALSE(out->success);
+  EXPECT_EQ(out->failure_reason, FailureReason::kResetBudgetExhausted);
+  EXPECT_EQ(out->resets_started, 2);
+  EXPECT_EQ(out->resets_succeeded, 0);
+  int budget_spent = 0;
+  for (const FsmEvent& e : out->events) budget_spent += e.trigger == Trigger::kResetBudgetSpent;
+  EXPECT_EQ(budget_spent, 2);
+}
+
+TEST(EpisodeTest, AVerdictForAnObjectWithoutSkillIsIgnored) {
+  InProcessSim sim(sim::DefaultTaskConfigDir());
+  ExpertPolicy policy(&sim);
+  ScriptedMonitor monitor({Verdict(K::kReset, "table")});
+  absl::StatusOr<EpisodeOutcome> out =
+      RunEpisode(Spec("stack_d0", Method::kFlare), Task("stack_d0"), sim, policy, &monitor, Lockstep());
+  ASSERT_TRUE(out.ok()) << out.status();
+  EXPECT_EQ(out->resets_started, 0);
+  EXPECT_TRUE(out->success);
+}
+
+TEST(EpisodeTest, UnrecoverableVerdictEndsTheEpisode) {
+  InProcessSim sim(sim::DefaultTaskConfigDir());
+  ExpertPolicy policy(&sim);
+  ScriptedMonitor monitor({Verdict(K::kUnrecoverable)});
+  absl::StatusOr<EpisodeOutcome> out =
+      RunEpisode(Spec("stack_d0", Method::kFlare), Task("stack_d0"), sim, policy, &monitor, Lockstep());
+  ASSERT_TRUE(out.ok()) << out.status();
+  EXPECT_EQ(out->failure_reason, FailureReason::kUnrecoverable);
+  EXPECT_EQ(out->steps, 5);  // frames at 0 and 5 confirm it before step 5 acts
+}
+
+TEST(EpisodeTest, MethodsWithoutMonitorIgnoreOne) {
+  InProcessSim sim(sim::DefaultTaskConfigDir());
+  ExpertPolicy policy(&sim);
+  ScriptedMonitor monitor({Verdict(K::kUnrecoverable)});
+  absl::StatusOr<EpisodeOutcome> out =
+      RunEpisode(Spec("stack_d0", Method::kBase), Task("stack_d0"), sim, policy, &monitor, Lockstep());
+  ASSERT_TRUE(out.ok()) << out.status();
+  EXPECT_TRUE(out->success);
+  EXPECT_TRUE(monitor.resetting_seen.empty());
+}
+
+TEST(EpisodeTest, AHangingMonitorNeverStallsControl) {
+  InProcessSim sim(sim::DefaultTaskConfigDir());
+  ExpertPolicy policy(&sim);
+  testing::SlowMonitor monitor(std::chrono::milliseconds(1000));
+  RunnerOptions o;
+  o.monitor_timeout_s = 0.05;
+  absl::StatusOr<EpisodeOutcome> out =
+      RunEpisode(Spec("stack_d0", Method::kFlare), Task("stack_d0"), sim, policy, &monitor, o);
+  ASSERT_TRUE(out.ok()) << out.status();
+  EXPECT_TRUE(out->success);  // the task went on without verdicts
+  EXPECT_TRUE(out->monitor_unavailable);
+  EXPECT_LE(monitor.answered.load(), 1);
+}
+
+TEST(EpisodeTest, ASimThatDiesEndsTheRunWithItsStatus) {
+  DyingSim sim(std::make_unique<InProcessSim>(sim::DefaultTaskConfigDir()), 20);
+  ExpertPolicy policy(sim.inner());
+  absl::StatusOr<EpisodeOutcome> out =
+      RunEpisode(Spec("stack_d0", Method::kRetry), Task("stack_d0"), sim, policy, nullptr, RunnerOptions{});
+  EXPECT_EQ(out.status().code(), absl::StatusCode::kUnavailable);
+}
+
+TEST(EpisodeTest, APolicyErrorEndsTheRunWithItsStatus) {
+  InProcessSim sim(sim::DefaultTaskConfigDir());
+  testing::FailingPolicy policy(absl::NotFoundError("adapter 'x' is not loaded"));
+  absl::StatusOr<EpisodeOutcome> out =
+      RunEpisode(Spec("stack_d0", Method::kRetry), Task("stack_d0"), sim, policy, nullptr, RunnerOptions{});
+  EXPECT_EQ(out.status().code(), absl::StatusCode::kNotFound);
+}
+
+TEST(EpisodeTest, ScheduledFaultsArriveAtTheirStep) {
+  DyingSim sim(std::make_unique<InProcessSim>(sim::DefaultTaskConfigDir()), -1);
+  ExpertPolicy policy(sim.inner());
+  EpisodeSpec spec = Spec("stack_d0", Method::kRetry);
+  ScheduledFault f;
+  f.step = 30;
+  f.fault.kind = sim::FaultKind::kPushArm;
+  f.fault.magnitude = 0.1;
+  spec.faults = {f};
+  absl::StatusOr<EpisodeOutcome> out = RunEpisode(spec, Task("stack_d0"), sim, policy, nullptr, RunnerOptions{});
+  ASSERT_TRUE(out.ok()) << out.status();
+  ASSERT_EQ(sim.faults.size(), 1u);
+  EXPECT_EQ(sim.faults[0], 30);
+}
+
+TEST(EpisodeTest, HorizonEndsWithTimeout) {
+  InProcessSim sim(sim::DefaultTaskConfigDir());
+  ExpertPolicy policy(&sim);
+  EpisodeSpec spec = Spec("stack_d0", Method::kRetry);
+  spec.horizon_steps = 7;
+  absl::StatusOr<EpisodeOutcome> out = RunEpisode(spec, Task("stack_d0"), sim, policy, nullptr, RunnerOptions{});
+  ASSERT_TRUE(out.ok()) << out.status();
+  EXPECT_EQ(out->failure_reason, FailureReason::kTimeout);
+  EXPECT_EQ(out->steps, 7);
+}
+
+TEST(EpisodeTest, BadRunnerOptionsAreRejected) {
+  InProcessSim sim(sim::DefaultTaskConfigDir());
+  ExpertPolicy policy(&sim);
+  RunnerOptions o;
+  o.replan_every_steps = 0;
+  EXPECT_EQ(RunEpisode(Spec("stack_d0", Method::kRetry), Task("stack_d0"), sim, policy, nullptr, o).status().code(),
+            absl::StatusCode::kInvalidArgument);
+}
+
+}  // namespace
+}  // namespace flare::orch
