@@ -13,7 +13,8 @@ add_library(flare_arbiter STATIC
   core/arbiter/http_client.cc
   core/arbiter/model_client.cc
   core/arbiter/oracle.cc
-  core/arbiter/arbiter.cc)
+  core/arbiter/arbiter.cc
+  core/arbiter/backends.cc)
 target_link_libraries(flare_arbiter PUBLIC flare_sim CURL::libcurl JPEG::JPEG nlohmann_json::nlohmann_json
   absl::strings absl::str_format absl::synchronization absl::time)
 
@@ -21,3 +22,11 @@ flare_test(arbiter_parse_test flare_arbiter)
 flare_test(arbiter_oracle_test flare_arbiter)
 flare_test(arbiter_backends_test flare_arbiter PkgConfig::HTTPLIB)
 flare_test(arbiter_core_test flare_arbiter)
+
+add_library(flare_arbiter_service STATIC services/arbiter/arbiter_service.cc services/common/status_map.cc)
+target_link_libraries(flare_arbiter_service PUBLIC flare_arbiter flare_proto flare_metrics gRPC::grpc++_reflection)
+
+add_executable(flare-arbiter services/arbiter/main.cc)
+target_link_libraries(flare-arbiter PRIVATE flare_arbiter_service absl::flags absl::flags_parse)
+
+flare_test(arbiter_service_test flare_arbiter_service PkgConfig::HTTPLIB)
