@@ -33,3 +33,9 @@ target_link_libraries(flare_policy_service PUBLIC flare_policy flare_proto flare
 add_executable(flare-policy services/policy/main.cc)
 target_link_libraries(flare-policy PRIVATE flare_policy_service absl::flags absl::flags_parse)
 flare_test(policy_service_test flare_policy_service)
+add_executable(flare_policy_bench services/policy/policy_bench.cc)
+target_link_libraries(flare_policy_bench PRIVATE flare_policy_service absl::flags absl::flags_parse)
+add_test(NAME policy_server_py_test
+  COMMAND /usr/bin/python3 -m pytest -q ${CMAKE_SOURCE_DIR}/tests/python/test_policy_server.py
+  WORKING_DIRECTORY ${CMAKE_BINARY_DIR})
+set_tests_properties(policy_server_py_test PROPERTIES ENVIRONMENT "FLARE_BIN=${CMAKE_BINARY_DIR}/bin")
