@@ -14,7 +14,8 @@ add_library(flare_arbiter STATIC
   core/arbiter/model_client.cc
   core/arbiter/oracle.cc
   core/arbiter/arbiter.cc
-  core/arbiter/backends.cc)
+  core/arbiter/backends.cc
+  core/arbiter/episode_io.cc)
 target_link_libraries(flare_arbiter PUBLIC flare_sim CURL::libcurl JPEG::JPEG nlohmann_json::nlohmann_json
   absl::strings absl::str_format absl::synchronization absl::time)
 
@@ -30,3 +31,11 @@ add_executable(flare-arbiter services/arbiter/main.cc)
 target_link_libraries(flare-arbiter PRIVATE flare_arbiter_service absl::flags absl::flags_parse)
 
 flare_test(arbiter_service_test flare_arbiter_service PkgConfig::HTTPLIB)
+
+list(APPEND FLARE_CLI_SOURCES cli/arbiter_eval.cc)
+list(APPEND FLARE_CLI_LIBS flare_arbiter)
+
+# The CLI end to end: simulated failure episodes, then the oracle and the replay backend scored on them.
+add_test(NAME arbiter_cli_test
+  COMMAND ${CMAKE_COMMAND} -E env FLARE_BIN=${CMAKE_BINARY_DIR}/bin
+          bash ${CMAKE_SOURCE_DIR}/tests/cli/arbiter_cli_test.sh ${CMAKE_BINARY_DIR}/arbiter_cli_test_out)
