@@ -1,0 +1,168 @@
+// MimicGen-style trajectory composition with FLARE's perturbation & bridging (the "Retry" half
+// of the paper): source segments are re-targeted to a new scene object-centrically, joined by
+// interpolated motions, executed through the OSC_POSE controller with action noise, and kept
+// only when the task's success check holds.
+//
+// Per attempt (all randomness from one seed, see AttemptSeed):
+//   1. reset the scene; draw the boundary offsets; pick a source demo (one for the episode when
+//      the task says "random", per subtask among the k nearest object poses when "nearest");
+//   2. for every subtask i (the start of the episode is junction 0):
+//        perturbation d^A (when enabled): move to a random pose within max_rot and max_trans of
+//          the current pose, clamped to the workspace box; labelled kPerturbation, train_mask 0;
+//        bridging d^B: linear + shortest-arc SLERP from the current pose to the first target of
+//          the re-targeted segment at the bridging speed, then settle on it; kBridging, mask 1;
+//          (without perturbation this is MimicGen's fixed 5-step interpolation);
+//        the segment: T_obj_now * inverse(T_obj_src) * T_target_src per step; kTask, mask 1;
+//   3. success at any step ends the attempt as a success.
+// Gripper commands come from the source step being replayed; during perturbation and bridging the
+// last command is held, so a grasped object stays in the hand.
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "core/augment/source.h"
+#include "core/common/pose.h"
+#include "core/data/episode.h"
+
+namespace flare::sim {
+class Env;
+}
+
+namespace flare::augment {
+
+// Axis-aligned box, world frame, that perturbation targets are clamped into: in front of the
+// robot, within the Panda's comfortable reach, and above the table (top at z = 0.8 m) with room
+// for a held object.
+struct Workspace {
+  Eigen::Vector3d lo_W_m{-0.30, -0.30, 0.88};
+  Eigen::Vector3d hi_W_m{0.20, 0.30, 1.20};
+};
+
+struct AugmentOptions {
+  bool perturb = true;
+  double max_rot_deg = 45.0;  // perturbation's maximum rotation r, in (0, 180]
+  double max_trans_m = 0.5;   // perturbation's maximum translation t, in (0, 1]
+  Workspace workspace;
+  double action_noise = 0.05;  // std of the Gaussian noise added to the 6 pose dims of each action
+  int interpolation_steps = 5;  // MimicGen's interpolation between segments (no perturbation)
+  // Speed of perturbation and bridging waypoints per 20 Hz control step: 0.2 m/s and 2 rad/s, below
+  // the OSC's top speed at saturated actions (kp = 150, critical damping: 0.31 m/s, 3.1 rad/s) so the
+  // arm tracks the path.
+  double path_step_m = 0.01;
+  double path_step_rad = 0.1;
+  // Bridging ends by holding the segment's first pose until the arm is within these tolerances
+  // (or for at most settle_max_steps), so the task segment starts where the source's did.
+  double settle_pos_tol_m = 0.01;
+  double settle_rot_tol_rad = 0.0873;  // 5 degrees
+  int settle_max_steps = 15;
+  // After the last target, the last one is held this many steps while success is checked.
+  int tail_steps = 10;
+  // Attempts longer than this many control steps fail (0: three times the task horizon).
+  int max_steps = 0;
+  bool images = false;  // render both cameras into the observations
+};
+
+// INVALID_ARGUMENT naming the field for r outside (0, 180] degrees, t outside (0, 1] m, negative
+// noise, path steps <= 0, an empty workspace box, and so on.
+absl::Status ValidateOptions(const AugmentOptions& options);
+
+// ---- building blocks (exposed for tests) ---------------------------------------------------
+
+// The seed of attempt `index` of a run seeded with `seed` (SplitMix64 of both): attempts are
+// independent of the order and the thread in which they run.
+uint64_t AttemptSeed(uint64_t seed, int64_t index);
+
+// A random pose within `max_rot_rad` (rotation angle, uniform) and `max_trans_m` (uniform
+// direction, uniform distance) of X_WE, its position then clamped into the box spanned by the
+// workspace and X_WE's own position (so the clamped pose never lies farther than the bound).
+Pose SamplePerturbation(const Pose& X_WE, double max_rot_rad, double max_trans_m, const Workspace& ws,
+                        std::mt19937_64& rng);
+
+// Waypoints from X_from (excluded) to X_to (included, exactly), linear in position and SLERP on
+// the shortest arc in rotation, with at most step_m and step_rad between consecutive waypoints
+// (at least one waypoint).
+std::vector<Pose> PathBetween(const Pose& X_from, const Pose& X_to, double step_m, double step_rad);
+// `n` waypoints from X_from (excluded) to X_to (included): MimicGen's fixed interpolation.
+std::vector<Pose> InterpolateSteps(const Pose& X_from, const Pose& X_to, int n);
+
+// Re-targets source target poses to an object's new pose: X_W_obj_now * inverse(X_W_obj_src) * X_W_target.
+std::vector<Pose> TransformSegment(const std::vector<Pose>& X_W_targets_src, const Pose& X_W_obj_src,
+                                   const Pose& X_W_obj_now);
+
+// MimicGen's pose distance for source selection: position distance (m) + rotation angle (rad).
+double PoseDistance(const Pose& a, const Pose& b);
+
+// ---- one attempt -----------------------------------------------------------------------------
+
+struct AttemptResult {
+  int64_t index = 0;
+  bool success = false;
+  std::string failure;  // why a failed attempt failed ("no success", "too long", "sim: ...")
+  data::EpisodeRecord record;  // the executed episode (success or not)
+  int perturbation_steps = 0, bridging_steps = 0, task_steps = 0;
+  // Perturbation targets drawn, with the poses they were drawn from (for tests of the bounds).
+  std::vector<std::pair<Pose, Pose>> perturbations;
+  // Per junction: the first target of the segment, the last waypoint the bridging commanded, and
+  // the measured pose of the arm when the segment began.
+  struct BridgeEnd {
+    Pose segment_start_W, last_waypoint_W, reached_W;
+  };
+  std::vector<BridgeEnd> bridge_ends;
+};
+
+class Generator {
+ public:
+  // Builds an Env for the source's task. INVALID_ARGUMENT for bad options or an empty source.
+  static absl::StatusOr<std::unique_ptr<Generator>> Create(const SourceSet& source, const AugmentOptions& options);
+  ~Generator();
+  Generator(const Generator&) = delete;
+  Generator& operator=(const Generator&) = delete;
+
+  // Runs attempt `index` of a run seeded with `seed`. A failed attempt is an OK status with
+  // success = false; a non-OK status means the generator itself cannot work (scene reset failed).
+  absl::StatusOr<AttemptResult> Attempt(uint64_t seed, int64_t index);
+
+ private:
+  Generator(const SourceSet& source, const AugmentOptions& options, std::unique_ptr<sim::Env> env);
+  const SourceSet& source_;
+  AugmentOptions options_;
+  std::unique_ptr<sim::Env> env_;
+};
+
+// ---- a whole run -----------------------------------------------------------------------------
+
+struct GenerateConfig {
+  std::string out_path;  // empty: count only, write nothing
+  bool overwrite = false;
+  int num_demos = 0;     // stop after this many successes (0: run exactly max_attempts attempts)
+  int64_t max_attempts = 0;  // 0: 20 * num_demos + 100
+  int workers = 1;
+  uint64_t seed = 0;
+  AugmentOptions options;
+};
+
+struct GenerateSummary {
+  int64_t attempts = 0;   // attempts 0 .. attempts-1 were consumed, in index order
+  int64_t successes = 0;  // demos written
+  double wall_s = 0;
+  int64_t steps = 0;      // control steps simulated over the consumed attempts
+  std::map<std::string, int64_t> failures;  // failure reason -> count
+  double efficiency() const { return attempts > 0 ? static_cast<double>(successes) / attempts : 0.0; }
+};
+
+// Runs attempts 0, 1, 2, ... on `workers` threads and writes the successes in attempt order, so the
+// output depends on the seed only. The output goes to a temporary file renamed at the end; nothing
+// is left at out_path on any error. When the attempt budget runs out before num_demos successes,
+// RESOURCE_EXHAUSTED (and no file). Errors of DatasetWriter::Create (ALREADY_EXISTS when the output
+// exists and !overwrite, NOT_FOUND for a missing directory), INVALID_ARGUMENT for bad options or
+// counts. `progress(attempts, successes)` is called from the calling thread after each attempt.
+absl::StatusOr<GenerateSummary> Generate(const SourceSet& source, const GenerateConfig& config,
+                                         const std::function<void(int64_t, int64_t)>& progress = {});
+
+}  // namespace flare::augment
