@@ -39,3 +39,7 @@ list(APPEND FLARE_CLI_LIBS flare_arbiter)
 add_test(NAME arbiter_cli_test
   COMMAND ${CMAKE_COMMAND} -E env FLARE_BIN=${CMAKE_BINARY_DIR}/bin
           bash ${CMAKE_SOURCE_DIR}/tests/cli/arbiter_cli_test.sh ${CMAKE_BINARY_DIR}/arbiter_cli_test_out)
+
+# Oracle verdict latency and HTTP client overhead (docs/benchmarks.md); not a test.
+add_executable(flare_arbiter_bench tests/tools/arbiter_bench.cc)
+target_link_libraries(flare_arbiter_bench PRIVATE flare_arbiter PkgConfig::HTTPLIB)

@@ -40,6 +40,7 @@ class FakeModelServer {
     server_.Post(R"(/v1/chat/completions)", handler);
     server_.Post(R"(/v1beta/models/([^/:]+):generateContent)", handler);
     server_.set_keep_alive_max_count(1000);
+    server_.set_tcp_nodelay(true);  // otherwise Nagle + delayed ACKs add 40 ms per reply on loopback
     port_ = server_.bind_to_any_port("127.0.0.1");
     thread_ = std::thread([this] { server_.listen_after_bind(); });
     for (int i = 0; i < 200 && !server_.is_running(); ++i) std::this_thread::sleep_for(std::chrono::milliseconds(5));

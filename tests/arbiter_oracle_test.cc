@@ -96,109 +96,146 @@ class OracleTest : public ::testing::Test {
 std::shared_ptr<const TaskCatalog>* OracleTest::catalog_ = nullptr;
 std::map<std::string, std::unique_ptr<sim::Env>>* OracleTest::envs_ = nullptr;
 
-TEST_F(OracleTest, EveryKindStartsValid) {
-  for (const std::string task : {"stack_d1", "stack_three_d0", "coffee_d0", "threading_d0", "three_piece_assembly_d1"}) {
-    auto* env = MakeEnv(task);
-    const Verdict v = Entry(task).oracle.VerdictFromEnv(*env);
-    EXPECT_TRUE(v.scene_valid) << task << ": " << v.rationale;
-    EXPECT_EQ(v.option, "A") << task;
-    EXPECT_EQ(v.backend, "oracle");
-    EXPECT_TRUE(v.from_privileged_state);
-    EXPECT_THAT(v.rationale, HasSubstr("oracle (privileged state)"));
+// Building a task's model takes seconds on a loaded 2-core machine and ctest runs every test in its
+// own process, so each task kind's constructed scenes share one test (and one Env), one scene per
+// SCOPED_TRACE, each starting from a fresh Reset.
+
+void ExpectValidStart(const OracleTask& oracle, const sim::Env& env) {
+  const Verdict v = oracle.VerdictFromEnv(env);
+  EXPECT_TRUE(v.scene_valid) << v.rationale;
+  EXPECT_EQ(v.option, "A");
+  EXPECT_EQ(v.backend, "oracle");
+  EXPECT_TRUE(v.from_privileged_state);
+  EXPECT_THAT(v.rationale, HasSubstr("oracle (privileged state)"));
+}
+
+TEST_F(OracleTest, CoffeeScenes) {
+  const OracleTask& oracle = Entry("coffee_d0").oracle;
+  {
+    SCOPED_TRACE("a fresh scene is valid");
+    ExpectValidStart(oracle, *MakeEnv("coffee_d0"));
+  }
+  {
+    SCOPED_TRACE("a toppled pod calls for the pod reset");
+    auto* env = MakeEnv("coffee_d0");
+    ASSERT_TRUE(env->InjectFault({sim::FaultKind::kToppleObject, "coffee_pod", 0.1, 7}).ok());
+    const Verdict v = oracle.VerdictFromEnv(*env);
+    EXPECT_FALSE(v.scene_valid);
+    EXPECT_EQ(v.reset_skill, "coffee_pod");
+    EXPECT_EQ(v.option, "C");  // A valid, B lid, C pod (reset_order)
+    EXPECT_THAT(v.rationale, HasSubstr("pod_toppled"));
+  }
+  {
+    SCOPED_TRACE("a lid closed on an unseated pod calls for the lid");
+    auto* env = MakeEnv("coffee_d0", 5);
+    SetLidAngle(*env, 0.0);
+    const Verdict v = oracle.VerdictFromEnv(*env);
+    EXPECT_EQ(v.reset_skill, "coffee_machine_lid");
+    EXPECT_EQ(v.option, "B");
+  }
+  {
+    SCOPED_TRACE("the lid comes before a toppled pod (blocking rule)");
+    auto* env = MakeEnv("coffee_d0");
+    ASSERT_TRUE(env->InjectFault({sim::FaultKind::kToppleObject, "coffee_pod", 0.1, 2}).ok());
+    SetLidAngle(*env, 0.0);
+    const OracleTask::Decision d = oracle.Decide(env->OodPredicates());
+    EXPECT_EQ(d.reset_object, "coffee_machine_lid");
+    EXPECT_THAT(d.error_group, UnorderedElementsAre("coffee_machine_lid", "coffee_pod"));
+  }
+  {
+    SCOPED_TRACE("a pod off the table is out of scope");
+    auto* env = MakeEnv("coffee_d0");
+    Pose X = env->ObjectPose_W("coffee_pod");
+    X.p = Eigen::Vector3d(0.0, 0.6, 0.3);  // beside the table
+    SetObjectPose(*env, "coffee_pod", X);
+    const Verdict v = oracle.VerdictFromEnv(*env);
+    EXPECT_TRUE(v.undecided);
+    EXPECT_TRUE(v.unrecoverable);
+    EXPECT_THAT(v.rationale, HasSubstr("pod_off_table"));
+    EXPECT_THAT(v.rationale, HasSubstr("no reset skill covers it"));
   }
 }
 
-TEST_F(OracleTest, CoffeeToppledPodCallsForThePodReset) {
-  auto* env = MakeEnv("coffee_d0");
-  ASSERT_TRUE(env->InjectFault({sim::FaultKind::kToppleObject, "coffee_pod", 0.1, 7}).ok());
-  const Verdict v = Entry("coffee_d0").oracle.VerdictFromEnv(*env);
-  EXPECT_FALSE(v.scene_valid);
-  EXPECT_EQ(v.reset_skill, "coffee_pod");
-  EXPECT_EQ(v.option, "C");  // A valid, B lid, C pod (reset_order)
-  EXPECT_THAT(v.rationale, HasSubstr("pod_toppled"));
+TEST_F(OracleTest, StackThreeScenes) {
+  const OracleTask& oracle = Entry("stack_three_d0").oracle;
+  {
+    SCOPED_TRACE("a fresh scene is valid");
+    ExpectValidStart(oracle, *MakeEnv("stack_three_d0"));
+  }
+  {
+    SCOPED_TRACE("a tilted blue cube calls for its reset");
+    auto* env = MakeEnv("stack_three_d0");
+    SetObjectPose(*env, "cubeC", Tilted(env->ObjectPose_W("cubeC"), 35 * M_PI / 180, 0.01));
+    const Verdict v = oracle.VerdictFromEnv(*env);
+    EXPECT_EQ(v.reset_skill, "cubeC");
+    EXPECT_EQ(v.option, "B");
+    EXPECT_THAT(v.rationale, HasSubstr("cubeC_tilted"));
+  }
+  {
+    SCOPED_TRACE("a tilted red cube is no reset (only the blue cube has a skill)");
+    auto* env = MakeEnv("stack_three_d0", 4);
+    SetObjectPose(*env, "cubeA", Tilted(env->ObjectPose_W("cubeA"), 35 * M_PI / 180, 0.01));
+    EXPECT_TRUE(oracle.VerdictFromEnv(*env).scene_valid);
+  }
 }
 
-TEST_F(OracleTest, CoffeeLidClosedOnUnseatedPodCallsForTheLid) {
-  auto* env = MakeEnv("coffee_d0", 5);
-  SetLidAngle(*env, 0.0);
-  const Verdict v = Entry("coffee_d0").oracle.VerdictFromEnv(*env);
-  EXPECT_EQ(v.reset_skill, "coffee_machine_lid");
-  EXPECT_EQ(v.option, "B");
+TEST_F(OracleTest, ThreadingScenes) {
+  const OracleTask& oracle = Entry("threading_d0").oracle;
+  {
+    SCOPED_TRACE("a fresh scene is valid");
+    ExpectValidStart(oracle, *MakeEnv("threading_d0"));
+  }
+  {
+    SCOPED_TRACE("a knocked-over tripod");
+    auto* env = MakeEnv("threading_d0");
+    ASSERT_TRUE(env->InjectFault({sim::FaultKind::kToppleObject, "tripod", 0.1, 1}).ok());
+    const Verdict v = oracle.VerdictFromEnv(*env);
+    EXPECT_EQ(v.reset_skill, "tripod");
+    EXPECT_THAT(v.rationale, HasSubstr("tripod_knocked_over"));
+  }
+  {
+    SCOPED_TRACE("a pushed tripod");
+    auto* env = MakeEnv("threading_d0");
+    ASSERT_TRUE(env->InjectFault({sim::FaultKind::kDisplaceObject, "tripod", 0.1, 1}).ok());
+    const Verdict v = oracle.VerdictFromEnv(*env);
+    EXPECT_EQ(v.reset_skill, "tripod");
+    EXPECT_THAT(v.rationale, HasSubstr("tripod_moved"));
+  }
 }
 
-TEST_F(OracleTest, CoffeeLidComesBeforeAToppledPod) {
-  // Both are broken; the lid has to be opened first (the blocking rule's order).
-  auto* env = MakeEnv("coffee_d0");
-  ASSERT_TRUE(env->InjectFault({sim::FaultKind::kToppleObject, "coffee_pod", 0.1, 2}).ok());
-  SetLidAngle(*env, 0.0);
-  const OracleTask::Decision d = Entry("coffee_d0").oracle.Decide(env->OodPredicates());
-  EXPECT_EQ(d.reset_object, "coffee_machine_lid");
-  EXPECT_THAT(d.error_group, UnorderedElementsAre("coffee_machine_lid", "coffee_pod"));
+TEST_F(OracleTest, AssemblyScenes) {
+  const OracleTask& oracle = Entry("three_piece_assembly_d1").oracle;
+  {
+    SCOPED_TRACE("a fresh scene is valid");
+    ExpectValidStart(oracle, *MakeEnv("three_piece_assembly_d1"));
+  }
+  {
+    SCOPED_TRACE("a tilted T-shaped block");
+    auto* env = MakeEnv("three_piece_assembly_d1", 6);
+    SetObjectPose(*env, "piece_1", Tilted(env->ObjectPose_W("piece_1"), 30 * M_PI / 180, 0.02));
+    const OracleTask::Decision d = oracle.Decide(env->OodPredicates());
+    EXPECT_EQ(d.reset_object, "piece_1");
+    EXPECT_THAT(d.true_predicates, ElementsAre("t_block_tilted"));
+    EXPECT_THAT(d.error_group, ElementsAre("piece_1", "base"));
+  }
+  {
+    SCOPED_TRACE("a toppled U-shaped block is reset before a tilted T-shaped block");
+    auto* env = MakeEnv("three_piece_assembly_d1");
+    SetObjectPose(*env, "piece_1", Tilted(env->ObjectPose_W("piece_1"), 30 * M_PI / 180, 0.02));
+    ASSERT_TRUE(env->InjectFault({sim::FaultKind::kToppleObject, "piece_2", 0.1, 4}).ok());
+    const Verdict v = oracle.VerdictFromEnv(*env);
+    EXPECT_EQ(v.reset_skill, "piece_2");
+    EXPECT_EQ(v.option, "B");  // reset_order: piece_2, then piece_1
+  }
 }
 
-TEST_F(OracleTest, CoffeePodOffTheTableIsOutOfScope) {
-  auto* env = MakeEnv("coffee_d0");
-  Pose X = env->ObjectPose_W("coffee_pod");
-  X.p = Eigen::Vector3d(0.0, 0.6, 0.3);  // beside the table
-  SetObjectPose(*env, "coffee_pod", X);
-  const Verdict v = Entry("coffee_d0").oracle.VerdictFromEnv(*env);
-  EXPECT_TRUE(v.undecided);
-  EXPECT_THAT(v.rationale, HasSubstr("pod_off_table"));
-  EXPECT_THAT(v.rationale, HasSubstr("no reset skill covers it"));
-}
-
-TEST_F(OracleTest, StackThreeTiltedBlueCube) {
-  auto* env = MakeEnv("stack_three_d0");
-  SetObjectPose(*env, "cubeC", Tilted(env->ObjectPose_W("cubeC"), 35 * M_PI / 180, 0.01));
-  const Verdict v = Entry("stack_three_d0").oracle.VerdictFromEnv(*env);
-  EXPECT_EQ(v.reset_skill, "cubeC");
-  EXPECT_EQ(v.option, "B");
-  EXPECT_THAT(v.rationale, HasSubstr("cubeC_tilted"));
-}
-
-TEST_F(OracleTest, StackThreeRedCubeTiltedIsNotAReset) {
-  // Only the blue cube has a reset skill and a predicate: a tilted red cube stays a retry.
-  auto* env = MakeEnv("stack_three_d0", 4);
-  SetObjectPose(*env, "cubeA", Tilted(env->ObjectPose_W("cubeA"), 35 * M_PI / 180, 0.01));
-  EXPECT_TRUE(Entry("stack_three_d0").oracle.VerdictFromEnv(*env).scene_valid);
-}
-
-TEST_F(OracleTest, ThreadingTripodKnockedOverAndMoved) {
-  auto* env = MakeEnv("threading_d0");
-  ASSERT_TRUE(env->InjectFault({sim::FaultKind::kToppleObject, "tripod", 0.1, 1}).ok());
-  Verdict v = Entry("threading_d0").oracle.VerdictFromEnv(*env);
-  EXPECT_EQ(v.reset_skill, "tripod");
-  EXPECT_THAT(v.rationale, HasSubstr("tripod_knocked_over"));
-
-  auto* env2 = MakeEnv("threading_d0");
-  ASSERT_TRUE(env2->InjectFault({sim::FaultKind::kDisplaceObject, "tripod", 0.1, 1}).ok());
-  v = Entry("threading_d0").oracle.VerdictFromEnv(*env2);
-  EXPECT_EQ(v.reset_skill, "tripod");
-  EXPECT_THAT(v.rationale, HasSubstr("tripod_moved"));
-}
-
-TEST_F(OracleTest, AssemblyTiltedTBlock) {
-  auto* env = MakeEnv("three_piece_assembly_d1", 6);
-  SetObjectPose(*env, "piece_1", Tilted(env->ObjectPose_W("piece_1"), 30 * M_PI / 180, 0.02));
-  const OracleTask::Decision d = Entry("three_piece_assembly_d1").oracle.Decide(env->OodPredicates());
-  EXPECT_EQ(d.reset_object, "piece_1");
-  EXPECT_THAT(d.true_predicates, ElementsAre("t_block_tilted"));
-  EXPECT_THAT(d.error_group, ElementsAre("piece_1", "base"));
-}
-
-TEST_F(OracleTest, AssemblyUBlockOnATiltedTBlockIsResetFirst) {
-  auto* env = MakeEnv("three_piece_assembly_d1");
-  SetObjectPose(*env, "piece_1", Tilted(env->ObjectPose_W("piece_1"), 30 * M_PI / 180, 0.02));
-  ASSERT_TRUE(env->InjectFault({sim::FaultKind::kToppleObject, "piece_2", 0.1, 4}).ok());
-  const Verdict v = Entry("three_piece_assembly_d1").oracle.VerdictFromEnv(*env);
-  EXPECT_EQ(v.reset_skill, "piece_2");
-  EXPECT_EQ(v.option, "B");  // reset_order: piece_2, then piece_1
-}
-
-TEST_F(OracleTest, StackHasNoResetSkillSoAToppledCubeIsValid) {
+TEST_F(OracleTest, StackScenes) {
+  const OracleTask& oracle = Entry("stack_d1").oracle;
   auto* env = MakeEnv("stack_d1");
+  ExpectValidStart(oracle, *env);
+  // Stack has no reset skill: even a toppled cube is left to a retry.
   ASSERT_TRUE(env->InjectFault({sim::FaultKind::kToppleObject, "cubeA", 0.1, 1}).ok());
-  EXPECT_TRUE(Entry("stack_d1").oracle.VerdictFromEnv(*env).scene_valid);
+  EXPECT_TRUE(oracle.VerdictFromEnv(*env).scene_valid);
 }
 
 Frame Snapshot(int step, std::map<std::string, bool> predicates, std::map<std::string, int> signals = {}) {

@@ -180,7 +180,7 @@ HttpClient::Attempt HttpClient::RunOnce(const HttpRequest& request, double timeo
   curl_easy_setopt(curl, CURLOPT_HEADERFUNCTION, &OnHeader);
   curl_easy_setopt(curl, CURLOPT_HEADERDATA, &a.response.headers);
   curl_easy_setopt(curl, CURLOPT_ERRORBUFFER, error);
-  curl_easy_setopt(curl, CURLOPT_ACCEPT_ENCODING, "");
+
   a.code = curl_easy_perform(curl);
   a.overflow = sink.overflow;
   a.curl_error = error[0] ? error : curl_easy_strerror(a.code);

@@ -90,6 +90,7 @@ Verdict OracleTask::VerdictFromPredicates(const std::map<std::string, bool>& pre
   v.confidence = 1.0;
   if (d.out_of_scope) {
     v.undecided = true;
+    v.unrecoverable = true;
     v.rationale = absl::StrCat("oracle (privileged state): ", absl::StrJoin(d.true_predicates, ", "),
                                " holds and no reset skill covers it");
   } else if (d.scene_valid) {

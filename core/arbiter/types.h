@@ -103,6 +103,7 @@ struct Verdict {
   std::string reset_skill;  // the chosen option's reset skill; empty when the scene is valid
   bool scene_valid = false;
   bool undecided = false;   // no acceptable answer: the caller keeps its current mode
+  bool unrecoverable = false;  // oracle only: the scene is broken in a way no reset skill covers
   double confidence = 0;
   std::string rationale;
   std::string backend;

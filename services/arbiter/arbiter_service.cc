@@ -114,6 +114,7 @@ void VerdictToProto(const arbiter::Verdict& v, v1::Verdict* out) {
   out->set_rationale(v.rationale);
   out->set_latency_ms(v.latency_ms);
   out->set_undecided(v.undecided);
+  out->set_unrecoverable(v.unrecoverable);
   out->set_backend(v.backend);
   out->set_from_privileged_state(v.from_privileged_state);
 }
