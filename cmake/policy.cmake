@@ -24,6 +24,7 @@ target_link_libraries(flare_policy PUBLIC flare_policy_io flare_data flare_commo
 list(APPEND FLARE_CLI_SOURCES cli/train.cc cli/rollout.cc)
 list(APPEND FLARE_CLI_LIBS flare_policy)
 
+flare_test(policy_features_test flare_policy)
 flare_test(policy_lora_test flare_policy)
 flare_test(policy_runtime_test flare_policy)
 

@@ -11,6 +11,12 @@ namespace {
 using json = nlohmann::json;
 }  // namespace
 
+double HeadingOfQuatXyzw(const double* q) {
+  const double x = q[0], y = q[1], z = q[2], w = q[3];
+  // The world-frame heading of the body's x axis: atan2(R10, R00).
+  return std::atan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z));
+}
+
 std::vector<std::string> ModelConfig::LoraTargets() {
   return {"trunk.fc0", "trunk.fc1", "head.fc0", "head.out"};
 }
@@ -110,17 +116,29 @@ absl::StatusOr<std::vector<float>> LowDimFeatures(const std::map<std::string, st
                                                    " objects; the model has ", max_objects, " slots"));
   }
   std::vector<float> f;
-  f.reserve(9 + 10 * max_objects);
+  f.reserve(15 + 16 * max_objects);
   for (double v : **pos) f.push_back(static_cast<float>(v));
   for (double v : **quat) f.push_back(static_cast<float>(v));
   for (double v : **grip) f.push_back(static_cast<float>(v));
+  // Headings as Fourier features of orders 1, 2 and 4: a grasp or a placement depends on the yaw
+  // between the gripper and the object modulo the object's symmetry (180 or 90 degrees), which a
+  // small network does not recover from raw quaternions.
+  auto fourier = [&f](double yaw_rad) {
+    for (int k : {1, 2, 4}) {
+      f.push_back(static_cast<float>(std::sin(k * yaw_rad)));
+      f.push_back(static_cast<float>(std::cos(k * yaw_rad)));
+    }
+  };
+  const double eef_yaw_rad = HeadingOfQuatXyzw((**quat).data());
+  fourier(eef_yaw_rad);
   for (int i = 0; i < max_objects; ++i) {
     if (i < n_obj) {
       const double* p = o.data() + 7 * i;
       for (int k = 0; k < 7; ++k) f.push_back(static_cast<float>(p[k]));
       for (int k = 0; k < 3; ++k) f.push_back(static_cast<float>(p[k] - (**pos)[k]));
+      fourier(HeadingOfQuatXyzw(p + 3) - eef_yaw_rad);
     } else {
-      f.insert(f.end(), 10, 0.0f);
+      f.insert(f.end(), 16, 0.0f);
     }
   }
   return f;

@@ -36,7 +36,7 @@ struct ModelConfig {
   std::string head = "regression";   // the action head; see docs/policy.md for the choice
   Normalizer norm;
 
-  int FeatureDim() const { return 9 + 10 * max_objects; }
+  int FeatureDim() const { return 15 + 16 * max_objects; }
   // Linear layers LoRA adapts (the trunk and the action head), PEFT module paths.
   static std::vector<std::string> LoraTargets();
 };
@@ -46,12 +46,17 @@ struct ModelConfig {
 absl::StatusOr<ModelConfig> ParseModelConfig(const std::string& json_text, const std::string& source);
 std::string ModelConfigToJson(const ModelConfig& config);
 
-// The low_dim feature vector: robot0_eef_pos (3), robot0_eef_quat (4), robot0_gripper_qpos (2), then
-// per object slot its position (3), quaternion (4) and position relative to the end effector (3),
-// taken from `object` (7 values per object, as the simulator concatenates them).
+// The low_dim feature vector: robot0_eef_pos (3), robot0_eef_quat (4), robot0_gripper_qpos (2), the
+// gripper's heading as sin/cos of 1x, 2x, 4x its yaw (6), then per object slot its position (3),
+// quaternion (4), position relative to the end effector (3) and sin/cos of 1x, 2x, 4x its yaw
+// relative to the gripper's (6), taken from `object` (7 values per object, as the simulator
+// concatenates them).
 // INVALID_ARGUMENT naming the key: missing, wrong size, more objects than slots, or non-finite values.
 absl::StatusOr<std::vector<float>> LowDimFeatures(const std::map<std::string, std::vector<double>>& low_dim,
                                                   int max_objects);
+
+// The world-frame yaw of a body's x axis, from a quaternion stored x, y, z, w (robomimic's order).
+double HeadingOfQuatXyzw(const double* q_xyzw);
 
 // Lower-cases, splits on anything that is not a letter or digit, and hashes each word (FNV-1a) into
 // [2, vocab_size); token 1 is a leading summary token; the result is padded with 0 to max_tokens
