@@ -43,3 +43,9 @@ add_test(NAME arbiter_cli_test
 # Oracle verdict latency and HTTP client overhead (docs/benchmarks.md); not a test.
 add_executable(flare_arbiter_bench tests/tools/arbiter_bench.cc)
 target_link_libraries(flare_arbiter_bench PRIVATE flare_arbiter PkgConfig::HTTPLIB)
+
+# The flare-arbiter binary from Python: health, reflection, codes, metrics, SIGTERM, no key printed.
+add_test(NAME arbiter_server_py_test
+  COMMAND /usr/bin/python3 -m pytest -q ${CMAKE_SOURCE_DIR}/tests/python/test_arbiter_server.py
+  WORKING_DIRECTORY ${CMAKE_BINARY_DIR})
+set_tests_properties(arbiter_server_py_test PROPERTIES ENVIRONMENT "FLARE_BIN=${CMAKE_BINARY_DIR}/bin")
