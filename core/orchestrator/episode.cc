@@ -7,6 +7,7 @@
 #include <optional>
 #include <thread>
 
+#include "absl/cleanup/cleanup.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 
@@ -177,6 +178,13 @@ absl::StatusOr<EpisodeOutcome> RunEpisode(const EpisodeSpec& spec, const sim::Ta
   const bool use_monitor = monitor != nullptr && MethodUsesMonitor(spec.method);
   std::optional<AsyncMonitor> mon;
   if (use_monitor) mon.emplace(*monitor);
+  // On every way out: end the links' episode first (unblocks a monitor call in flight), then stop
+  // the monitor thread.
+  absl::Cleanup end_episode = [&] {
+    policy.EndEpisode();
+    if (use_monitor) monitor->EndEpisode();
+    mon.reset();
+  };
 
   auto instruction_for = [&](const std::string& object) {
     for (const auto& skill : task.reset_skills)

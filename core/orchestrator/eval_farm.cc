@@ -81,6 +81,7 @@ std::string SpecJson(const EvalSpec& spec) {
   j["methods"] = methods;
   j["trials"] = spec.trials;
   j["base_seed"] = spec.base_seed;
+  j["horizon_steps"] = spec.horizon_steps;
   json adapters = json::object();
   for (const auto& [task, by_method] : spec.adapters) {
     for (const auto& [m, a] : by_method) {
@@ -110,6 +111,9 @@ absl::Status ValidateSpec(const EvalSpec& spec, const std::string& config_dir, c
     return absl::InvalidArgumentError(absl::StrCat("max concurrency must be >= 1, got ", spec.max_concurrent));
   }
   if (links.num_sim_replicas < 1) return absl::InvalidArgumentError("no simulator replicas");
+  if (spec.horizon_steps < 0) {
+    return absl::InvalidArgumentError(absl::StrCat("horizon must be >= 0 steps, got ", spec.horizon_steps));
+  }
   for (const std::string& task : spec.task_ids) {
     absl::StatusOr<sim::TaskSpec> ts = sim::LoadTaskSpec(config_dir, task);
     if (!ts.ok()) return ts.status();
@@ -233,6 +237,7 @@ absl::StatusOr<FarmStats> RunEvaluation(const EvalSpec& spec, const std::string&
       es.trial = job.trial;
       es.seed = job.seed;
       es.task_adapter_id = ad.task_adapter_id;
+      es.horizon_steps = spec.horizon_steps;
       if (MethodUsesMonitor(job.method)) es.reset_adapter_ids = ad.reset_adapter_ids;
       es.faults = spec.faults;
       for (ScheduledFault& f : es.faults) f.fault.seed = SplitMix64(f.fault.seed ^ job.seed);
@@ -267,7 +272,9 @@ absl::StatusOr<FarmStats> RunEvaluation(const EvalSpec& spec, const std::string&
                                           absl::StrCat("verdict: ", info.last_verdict.substr(0, 40))});
           };
         }
+        if (links.on_in_flight) links.on_in_flight(+1);
         outcome = RunEpisode(es, tasks.at(job.task_id), sim, *policy, monitor, spec.runner, hook);
+        if (links.on_in_flight) links.on_in_flight(-1);
         if (video != nullptr && outcome.ok() && video->num_frames() > 0 && video->Close().ok()) {
           row.video_path = video_path;
         }
@@ -277,6 +284,7 @@ absl::StatusOr<FarmStats> RunEvaluation(const EvalSpec& spec, const std::string&
         sims.erase(replica);
         policy.reset();
         monitors.clear();
+        if (links.on_infra_retry) links.on_infra_retry(job.task_id, row.method);
         std::lock_guard<std::mutex> l(mu);
         ++stats.infra_retries;
         ++job.attempts;
@@ -299,6 +307,7 @@ absl::StatusOr<FarmStats> RunEvaluation(const EvalSpec& spec, const std::string&
         row.error = std::string(outcome.status().message());
       }
       absl::Status ins = db.InsertEpisode(row);
+      if (ins.ok() && links.on_episode) links.on_episode(row, outcome.ok() ? &*outcome : nullptr);
       std::lock_guard<std::mutex> l(mu);
       if (!ins.ok()) {
         fatal = ins;

@@ -28,6 +28,7 @@ struct EvalSpec {
   std::vector<Method> methods;
   int trials = 50;
   uint64_t base_seed = 0;
+  int horizon_steps = 0;  // 0: each task's own horizon
   std::map<std::string, std::map<Method, MethodAdapters>> adapters;  // task -> method -> adapters
   // Faults injected in every episode at these steps (the fault's seed is mixed with the episode's).
   std::vector<ScheduledFault> faults;
@@ -54,6 +55,11 @@ struct FarmLinks {
   std::function<absl::StatusOr<std::unique_ptr<MonitorLink>>(Method)> make_monitor;
   // Checked before anything runs, when set: NOT_FOUND for an adapter the policy server lacks.
   std::function<absl::Status(const std::string& adapter_id)> check_adapter;
+  // Observers (metrics): each stored episode with its outcome (null for an error), each
+  // infrastructure retry, episodes starting and ending. Called from worker threads.
+  std::function<void(const EpisodeRow&, const EpisodeOutcome*)> on_episode;
+  std::function<void(const std::string& task_id, const std::string& method)> on_infra_retry;
+  std::function<void(int delta)> on_in_flight;
 };
 
 // Rejects an invalid spec before anything runs, naming the problem: no tasks, an unknown task

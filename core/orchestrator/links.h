@@ -54,6 +54,8 @@ class PolicyLink {
   virtual ~PolicyLink() = default;
   // An action chunk (at least one action).
   virtual absl::StatusOr<std::vector<sim::Action>> Infer(const PolicyQuery& query) = 0;
+  // The episode is over (closes per-episode streams).
+  virtual void EndEpisode() {}
 };
 
 struct MonitorVerdict {
@@ -82,6 +84,9 @@ class MonitorLink {
   // Whether the monitor needs camera images (an MLLM) or only privileged state (the oracle).
   virtual bool NeedsImages() const = 0;
   virtual std::string BackendName() const = 0;
+  // The episode is over: may be called from another thread while Judge blocks, and must make it
+  // return (a remote monitor cancels its stream).
+  virtual void EndEpisode() {}
 };
 
 }  // namespace flare::orch

@@ -1,0 +1,192 @@
+// flare eval: the closed-loop evaluation farm (issue 6). Episodes of every (task, method, trial) run
+// against flare-sim replicas (or in-process simulators), flare-policy (or the in-process policy) and
+// the monitor; results go to SQLite as each episode ends, and an interrupted run resumes.
+#include <cstdio>
+#include <algorithm>
+#include <filesystem>
+#include <set>
+
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "absl/strings/str_split.h"
+#include "cli/cli.h"
+#include "core/common/paths.h"
+#include "core/orchestrator/report.h"
+#include "core/sim/task_spec.h"
+#include "services/orchestrator/farm_setup.h"
+
+namespace flare::cli {
+namespace {
+
+int Fail(const absl::Status& s) {
+  std::fprintf(stderr, "flare eval: %s\n", std::string(s.message()).c_str());
+  return s.code() == absl::StatusCode::kInvalidArgument || s.code() == absl::StatusCode::kNotFound ? 2 : 1;
+}
+
+std::vector<std::string> SplitList(const std::string& s) {
+  std::vector<std::string> out;
+  for (absl::string_view p : absl::StrSplit(s, ',', absl::SkipEmpty())) out.emplace_back(p);
+  return out;
+}
+
+// kind:step[:object[:magnitude]], e.g. push_arm:60:-:0.15 or topple:80:coffee_pod
+absl::StatusOr<orch::ScheduledFault> ParseFault(const std::string& text) {
+  std::vector<std::string> f = absl::StrSplit(text, ':');
+  if (f.size() < 2 || f.size() > 4) {
+    return absl::InvalidArgumentError(absl::StrCat("--fault '", text, "': expected kind:step[:object[:magnitude_m]]"));
+  }
+  orch::ScheduledFault out;
+  if (f[0] == "displace") out.fault.kind = sim::FaultKind::kDisplaceObject;
+  else if (f[0] == "topple") out.fault.kind = sim::FaultKind::kToppleObject;
+  else if (f[0] == "drop") out.fault.kind = sim::FaultKind::kDropObject;
+  else if (f[0] == "push_arm") out.fault.kind = sim::FaultKind::kPushArm;
+  else return absl::InvalidArgumentError(absl::StrCat("--fault '", text, "': unknown kind '", f[0],
+                                                      "' (displace, topple, drop, push_arm)"));
+  if (!absl::SimpleAtoi(f[1], &out.step) || out.step < 0) {
+    return absl::InvalidArgumentError(absl::StrCat("--fault '", text, "': step must be an integer >= 0"));
+  }
+  if (f.size() > 2 && f[2] != "-") out.fault.object = f[2];
+  if (f.size() > 3 && (!absl::SimpleAtod(f[3], &out.fault.magnitude) || !(out.fault.magnitude >= 0))) {
+    return absl::InvalidArgumentError(absl::StrCat("--fault '", text, "': magnitude must be a number >= 0"));
+  }
+  return out;
+}
+
+int RunEval(const std::vector<std::string>& argv) {
+  auto args = ParseArgs(argv,
+                        {"tasks", "methods", "trials", "sim", "policy", "arbiter", "arbiter-backend", "models", "out",
+                         "id", "concurrency", "seed", "videos", "fault", "replan", "monitor-every", "confirm",
+                         "reset-budget", "max-resets", "config_dir", "horizon"},
+                        {"lockstep"});
+  if (!args.ok()) return Fail(args.status());
+  orch::EvalSpec spec;
+  spec.task_ids = SplitList(args->Get("tasks", "stack_d0"));
+  std::vector<std::string> method_names = SplitList(args->Get("methods", "retry,oracle"));
+  for (const std::string& m : method_names) {
+    absl::StatusOr<orch::Method> pm = orch::ParseMethod(m);
+    if (!pm.ok()) return Fail(pm.status());
+    spec.methods.push_back(*pm);
+  }
+  auto trials = args->GetInt("trials", 50);
+  auto conc = args->GetInt("concurrency", 2);
+  auto videos = args->GetInt("videos", 1);
+  auto replan = args->GetInt("replan", spec.runner.replan_every_steps);
+  auto mon_every = args->GetInt("monitor-every", spec.runner.monitor_every_steps);
+  auto confirm = args->GetInt("confirm", spec.runner.confirm_verdicts);
+  auto budget = args->GetInt("reset-budget", spec.runner.reset_budget_steps);
+  auto max_resets = args->GetInt("max-resets", spec.runner.max_resets);
+  auto seed = args->GetInt("seed", 0);
+  auto horizon = args->GetInt("horizon", 0);
+  for (const auto* v : {&trials, &conc, &videos, &replan, &mon_every, &confirm, &budget, &max_resets, &seed, &horizon}) {
+    if (!v->ok()) return Fail(v->status());
+  }
+  spec.trials = *trials;
+  spec.max_concurrent = *conc;
+  spec.videos_per_cell = *videos;
+  spec.base_seed = static_cast<uint64_t>(*seed);
+  spec.horizon_steps = *horizon;
+  spec.runner.replan_every_steps = *replan;
+  spec.runner.monitor_every_steps = *mon_every;
+  spec.runner.confirm_verdicts = *confirm;
+  spec.runner.reset_budget_steps = *budget;
+  spec.runner.max_resets = *max_resets;
+  spec.runner.monitor_lockstep = args->Has("lockstep");
+  if (args->Has("fault")) {
+    for (const std::string& f : SplitList(args->Get("fault"))) {
+      absl::StatusOr<orch::ScheduledFault> sf = ParseFault(f);
+      if (!sf.ok()) return Fail(sf.status());
+      spec.faults.push_back(*sf);
+    }
+  }
+  const std::string out_dir = args->Get("out", "out/eval");
+  spec.evaluation_id = args->Get("id", "default");
+  spec.out_dir = out_dir + "/" + spec.evaluation_id;
+
+  orch::FarmOptions fo;
+  fo.sim_addresses = SplitList(args->Get("sim"));
+  fo.policy_address = args->Get("policy");
+  fo.arbiter_address = args->Get("arbiter");
+  fo.arbiter_backend = args->Get("arbiter-backend");
+  fo.model_dir = args->Get("models");
+  fo.config_dir = args->Get("config_dir", sim::DefaultTaskConfigDir());
+  if (spec.trials < 1) return Fail(absl::InvalidArgumentError(absl::StrCat("--trials must be >= 1, got ", spec.trials)));
+  for (orch::Method m : spec.methods) {
+    if (orch::MethodUsesMonitor(m) && m != orch::Method::kOracle && fo.arbiter_address.empty()) {
+      return Fail(absl::InvalidArgumentError(absl::StrCat("method '", orch::MethodName(m),
+                                                          "' needs an MLLM arbiter: pass --arbiter host:port "
+                                                          "(the oracle runs in-process only as method 'oracle')")));
+    }
+  }
+  for (const std::string& t : spec.task_ids) {
+    if (auto ts = sim::LoadTaskSpec(fo.config_dir, t); !ts.ok()) return Fail(ts.status());
+  }
+  absl::StatusOr<orch::FarmSetup> setup = orch::MakeFarm(fo);
+  if (!setup.ok()) return Fail(setup.status());
+  for (const std::string& t : spec.task_ids) {
+    for (orch::Method m : spec.methods) {
+      absl::StatusOr<orch::MethodAdapters> a = orch::AdaptersFor(t, m, setup->adapter_ids);
+      if (!a.ok()) return Fail(a.status());
+      spec.adapters[t][m] = *a;
+    }
+  }
+  std::error_code ec;
+  std::filesystem::create_directories(spec.out_dir, ec);
+  if (ec) return Fail(absl::UnavailableError(absl::StrCat("cannot create ", spec.out_dir, ": ", ec.message())));
+  const std::string db_path = out_dir + "/results.sqlite";
+  absl::StatusOr<std::unique_ptr<orch::ResultsDb>> db = orch::ResultsDb::Open(db_path);
+  if (!db.ok()) return Fail(db.status());
+
+  const int total = static_cast<int>(spec.task_ids.size() * spec.methods.size()) * spec.trials;
+  std::fprintf(stderr, "flare eval '%s': %zu task(s) x %zu method(s) x %d trials = %d episodes; %s\n",
+               spec.evaluation_id.c_str(), spec.task_ids.size(), spec.methods.size(), spec.trials, total,
+               setup->description.c_str());
+  absl::StatusOr<std::set<orch::EpisodeKey>> stored = (*db)->FinishedEpisodes(spec.evaluation_id);
+  if (!stored.ok()) return Fail(stored.status());
+  if (!stored->empty()) std::fprintf(stderr, "resuming: %zu episode(s) already stored\n", stored->size());
+  Progress bar("eval", std::max<int>(0, total - static_cast<int>(stored->size())));
+  absl::StatusOr<orch::FarmStats> stats = orch::RunEvaluation(
+      spec, fo.config_dir, setup->links, **db, [&](const orch::FarmProgress& p) {
+        bar.Update(p.done - p.skipped, absl::StrFormat("success %d/%d (%.0f%%)", p.successes, p.counted,
+                                                       p.counted ? 100.0 * p.successes / p.counted : 0.0));
+      });
+  bar.Finish();
+  if (!stats.ok()) return Fail(stats.status());
+
+  absl::StatusOr<std::vector<orch::EpisodeRow>> rows = (*db)->Episodes(spec.evaluation_id);
+  if (!rows.ok()) return Fail(rows.status());
+  const std::vector<orch::CellSummary> cells = orch::Summarize(*rows);
+  const std::string table = orch::MarkdownTable(cells), detail = orch::MarkdownDetail(cells);
+  std::string report = absl::StrCat("# Evaluation ", spec.evaluation_id, "\n\n", setup->description, "\n\n",
+                                    "Success rate in % with the Wilson 95% interval, ", spec.trials,
+                                    " trials per cell, seeds from base seed ", spec.base_seed,
+                                    " (per task and trial, the same for every method).",
+                                    " The method 'oracle' decides resets from privileged simulator state.\n\n", table,
+                                    "\n", detail);
+  for (const auto& [path, content] :
+       std::vector<std::pair<std::string, std::string>>{{spec.out_dir + "/report.md", report},
+                                                        {spec.out_dir + "/results.json", orch::SummaryJson(cells)},
+                                                        {spec.out_dir + "/results.csv", orch::SummaryCsv(cells)}}) {
+    if (absl::Status s = orch::WriteFileAtomic(path, content); !s.ok()) return Fail(s);
+  }
+  if (absl::Status s = orch::WriteBarChartPng(cells, "success rate (Wilson 95%) - " + spec.evaluation_id,
+                                              spec.out_dir + "/success.png");
+      !s.ok()) {
+    return Fail(s);
+  }
+  std::printf("%s\n%s\n", table.c_str(), detail.c_str());
+  std::printf("ran %d episode(s) in %.0f s (%d skipped as already stored, %d infrastructure retries)\n",
+              stats->episodes_run, stats->wall_s, stats->skipped, stats->infra_retries);
+  std::printf("results: %s (evaluation '%s')\nreport:  %s/report.md, results.json, results.csv, success.png%s\n",
+              db_path.c_str(), spec.evaluation_id.c_str(), spec.out_dir.c_str(),
+              spec.videos_per_cell > 0 ? ", videos/" : "");
+  return 0;
+}
+
+const CommandRegistrar kReg("eval",
+                            "eval --tasks T1,T2 --methods base,retry,flare,reset_only,oracle --trials N [--sim H:P,...] "
+                            "[--policy H:P] [--arbiter H:P] [--out DIR] [--id ID]  closed-loop evaluation",
+                            &RunEval);
+
+}  // namespace
+}  // namespace flare::cli

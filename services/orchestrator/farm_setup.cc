@@ -1,0 +1,127 @@
+#include "services/orchestrator/farm_setup.h"
+
+#include <algorithm>
+#include <mutex>
+
+#include "absl/strings/match.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
+#include "core/arbiter/arbiter.h"
+#include "core/common/paths.h"
+#include "core/orchestrator/inprocess.h"
+#include "core/orchestrator/local_links.h"
+#include "core/policy/policy.h"
+#include "core/sim/task_spec.h"
+#include "services/orchestrator/grpc_links.h"
+
+#include <grpcpp/grpcpp.h>
+#include "flare/v1/policy.grpc.pb.h"
+#include "services/common/status_map.h"
+
+namespace flare::orch {
+namespace {
+
+absl::StatusOr<std::vector<std::string>> RemoteAdapterIds(const std::string& address) {
+  auto ch = grpc::CreateChannel(address, grpc::InsecureChannelCredentials());
+  if (!ch->WaitForConnected(std::chrono::system_clock::now() + std::chrono::seconds(5))) {
+    return absl::UnavailableError(absl::StrCat("flare-policy at ", address, " is unreachable"));
+  }
+  auto stub = v1::PolicyService::NewStub(ch);
+  v1::ListAdaptersRequest req;
+  v1::ListAdaptersResponse resp;
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
+  if (auto s = services::FromGrpcStatus(stub->ListAdapters(&ctx, req, &resp)); !s.ok()) return s;
+  std::vector<std::string> ids;
+  for (const auto& a : resp.adapters()) ids.push_back(a.adapter_id());
+  return ids;
+}
+
+}  // namespace
+
+absl::StatusOr<MethodAdapters> AdaptersFor(const std::string& task_id, Method method,
+                                           const std::vector<std::string>& ids) {
+  auto has = [&](const std::string& id) { return std::find(ids.begin(), ids.end(), id) != ids.end(); };
+  MethodAdapters a;
+  const bool base_family = method == Method::kBase || method == Method::kResetOnly;
+  a.task_adapter_id = absl::StrCat(task_id, base_family ? "_base" : "_retry");
+  if (!has(a.task_adapter_id)) {
+    return absl::InvalidArgumentError(absl::StrCat("method '", MethodName(method), "' on task '", task_id,
+                                                   "' needs adapter '", a.task_adapter_id, "', which the policy lacks (",
+                                                   ids.empty() ? "none loaded" : absl::StrJoin(ids, ", "), ")"));
+  }
+  if (MethodUsesMonitor(method)) {
+    const std::string prefix = absl::StrCat(task_id, "_reset_");
+    for (const std::string& id : ids) {
+      if (absl::StartsWith(id, prefix)) a.reset_adapter_ids[id.substr(prefix.size())] = id;
+    }
+  }
+  return a;
+}
+
+absl::StatusOr<FarmSetup> MakeFarm(const FarmOptions& o) {
+  FarmSetup setup;
+  const std::string config_dir = o.config_dir.empty() ? sim::DefaultTaskConfigDir() : o.config_dir;
+  std::vector<std::string> parts;
+
+  if (o.sim_addresses.empty()) {
+    setup.links.num_sim_replicas = 1;
+    setup.links.make_sim = [config_dir](int) -> absl::StatusOr<std::unique_ptr<SimLink>> {
+      return std::unique_ptr<SimLink>(new InProcessSim(config_dir));
+    };
+    parts.push_back("sim: in-process");
+  } else {
+    for (const std::string& addr : o.sim_addresses) {
+      if (absl::StatusOr<std::unique_ptr<SimLink>> s = ConnectSim(addr); !s.ok()) return s.status();
+    }
+    const std::vector<std::string> addrs = o.sim_addresses;
+    setup.links.num_sim_replicas = static_cast<int>(addrs.size());
+    setup.links.make_sim = [addrs](int replica) { return ConnectSim(addrs[replica]); };
+    parts.push_back(absl::StrCat("sim: ", addrs.size(), " replica(s) over gRPC (", absl::StrJoin(addrs, ", "), ")"));
+  }
+
+  if (o.policy_address.empty()) {
+    const std::string dir = o.model_dir.empty() ? ProjectRoot() + "/models/vla_lowdim" : o.model_dir;
+    absl::StatusOr<std::unique_ptr<policy::Policy>> p = policy::Policy::Load(dir);
+    if (!p.ok()) return absl::Status(p.status().code(), absl::StrCat("policy model ", dir, ": ", p.status().message()));
+    std::shared_ptr<policy::Policy> shared(std::move(*p));
+    for (const policy::AdapterInfo& a : shared->ListAdapters()) setup.adapter_ids.push_back(a.adapter_id);
+    setup.links.make_policy = [shared]() -> absl::StatusOr<std::unique_ptr<PolicyLink>> {
+      return std::unique_ptr<PolicyLink>(new LocalPolicy(shared));
+    };
+    parts.push_back(absl::StrCat("policy: in-process (", dir, ")"));
+  } else {
+    absl::StatusOr<std::vector<std::string>> ids = RemoteAdapterIds(o.policy_address);
+    if (!ids.ok()) return ids.status();
+    setup.adapter_ids = *ids;
+    const std::string addr = o.policy_address;
+    setup.links.make_policy = [addr]() { return ConnectPolicy(addr); };
+    setup.links.check_adapter = [addr](const std::string& id) { return CheckAdapterLoaded(addr, id); };
+    parts.push_back(absl::StrCat("policy: gRPC (", addr, ")"));
+  }
+
+  if (o.arbiter_address.empty()) {
+    absl::StatusOr<std::shared_ptr<const arbiter::TaskCatalog>> cat = arbiter::TaskCatalog::Load(config_dir);
+    if (!cat.ok()) return cat.status();
+    std::shared_ptr<const arbiter::TaskCatalog> catalog = *cat;
+    setup.links.make_monitor = [catalog](Method m) -> absl::StatusOr<std::unique_ptr<MonitorLink>> {
+      if (m != Method::kOracle) {
+        return absl::FailedPreconditionError(absl::StrCat(
+            "method '", MethodName(m), "' needs an MLLM arbiter (--arbiter host:port); only 'oracle' runs without one"));
+      }
+      return std::unique_ptr<MonitorLink>(new OracleMonitor(catalog));
+    };
+    parts.push_back("monitor: oracle in-process (privileged state)");
+  } else {
+    const std::string addr = o.arbiter_address, backend = o.arbiter_backend;
+    setup.links.make_monitor = [addr, backend](Method m) {
+      return ConnectMonitor(addr, m == Method::kOracle ? "oracle" : backend);
+    };
+    parts.push_back(absl::StrCat("monitor: gRPC (", addr, ", backend ", backend.empty() ? "default" : backend,
+                                 "; oracle for method oracle)"));
+  }
+  setup.description = absl::StrJoin(parts, "; ");
+  return setup;
+}
+
+}  // namespace flare::orch
