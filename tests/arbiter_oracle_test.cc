@@ -143,6 +143,24 @@ TEST_F(OracleTest, CoffeeScenes) {
     EXPECT_THAT(d.error_group, UnorderedElementsAre("coffee_machine_lid", "coffee_pod"));
   }
   {
+    SCOPED_TRACE("a recorded state trajectory: the pod topples at step 12");
+    auto* env = MakeEnv("coffee_d0", 9);
+    std::vector<int> steps;
+    std::vector<std::vector<double>> states;
+    for (int t = 0; t < 20; ++t) {
+      if (t == 12) ASSERT_TRUE(env->InjectFault({sim::FaultKind::kToppleObject, "coffee_pod", 0.1, 5}).ok());
+      steps.push_back(t);
+      states.push_back(env->GetState());
+      ASSERT_TRUE(env->Step({0, 0, 0, 0, 0, 0, -1}).ok());
+    }
+    auto a = oracle.AnalyzeStates(*env, 9, steps, states);
+    ASSERT_TRUE(a.ok()) << a.status();
+    EXPECT_EQ(a->recovery_strategy, RecoveryStrategy::kReset);
+    EXPECT_EQ(a->reset_object, "coffee_pod");
+    EXPECT_EQ(a->failure_timestep, 12);
+    EXPECT_EQ(oracle.AnalyzeStates(*env, 9, {0}, {{1.0, 2.0}}).status().code(), absl::StatusCode::kInvalidArgument);
+  }
+  {
     SCOPED_TRACE("a pod off the table is out of scope");
     auto* env = MakeEnv("coffee_d0");
     Pose X = env->ObjectPose_W("coffee_pod");

@@ -177,4 +177,28 @@ absl::StatusOr<FailureAnalysis> OracleTask::Analyze(const std::vector<Frame>& fr
   return a;
 }
 
+absl::StatusOr<FailureAnalysis> OracleTask::AnalyzeStates(sim::Env& env, uint64_t seed, const std::vector<int>& steps,
+                                                         const std::vector<std::vector<double>>& states) const {
+  if (steps.size() != states.size() || states.empty()) {
+    return absl::InvalidArgumentError(absl::StrCat("state trajectory has ", states.size(), " states and ", steps.size(),
+                                                   " steps; both must be equal and non-zero"));
+  }
+  if (env.spec().id != task_id_) {
+    return absl::InvalidArgumentError(absl::StrCat("the env runs ", env.spec().id, ", not ", task_id_));
+  }
+  if (auto st = env.Reset(seed); !st.ok()) return st;
+  std::vector<Frame> frames;
+  for (size_t i = 0; i < states.size(); ++i) {
+    if (auto st = env.SetState(states[i]); !st.ok()) {
+      return absl::InvalidArgumentError(absl::StrCat("state ", i, " (step ", steps[i], "): ", st.message()));
+    }
+    Frame f;
+    f.step = steps[i];
+    f.time_s = env.time_s();
+    f.privileged = PrivilegedSnapshot{env.OodPredicates(), env.SubtaskSignals(), {}, env.Success()};
+    frames.push_back(std::move(f));
+  }
+  return Analyze(frames);
+}
+
 }  // namespace flare::arbiter

@@ -49,6 +49,13 @@ class OracleTask {
   // fell from 1 to 0 (retry), else -1. INVALID_ARGUMENT when no frame carries privileged state.
   absl::StatusOr<FailureAnalysis> Analyze(const std::vector<Frame>& frames) const;
 
+  // The same from a recorded state trajectory (Env::GetState layout, one per entry of `steps`):
+  // the env is reset with the episode's `seed` (so predicates that compare with the initial scene,
+  // such as tripod_moved, see the right one), then set to each state in turn. INVALID_ARGUMENT when
+  // the sizes disagree or a state does not fit the env.
+  absl::StatusOr<FailureAnalysis> AnalyzeStates(sim::Env& env, uint64_t seed, const std::vector<int>& steps,
+                                                const std::vector<std::vector<double>>& states) const;
+
   const std::string& task_id() const { return task_id_; }
   const std::vector<MonitorOption>& options() const { return options_; }
 
