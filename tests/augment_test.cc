@@ -138,6 +138,26 @@ TEST(AugmentGeometryTest, PathBetweenRespectsTheSpeedLimits) {
   }
 }
 
+TEST(AugmentGeometryTest, HeldObjectCorrectionPutsTheHeldObjectOnTheSourcePath) {
+  std::mt19937_64 rng(10);
+  const Pose X_WE_src = RandomPose(rng), X_WO_src = RandomPose(rng), X_WE_now = RandomPose(rng),
+             X_WO_now = RandomPose(rng);
+  const Pose C = HeldObjectCorrection(X_WE_src, X_WO_src, X_WE_now, X_WO_now);
+  const Pose X_EO_now = Compose(Inverse(X_WE_now), X_WO_now);
+  // Any hand target of the source, corrected, carries the object where the source carried it.
+  for (int k = 0; k < 5; ++k) {
+    const Pose X_WT = RandomPose(rng);
+    const Pose object_src = Compose(X_WT, Compose(Inverse(X_WE_src), X_WO_src));
+    const Pose object_new = Compose(Compose(X_WT, C), X_EO_now);
+    EXPECT_LT(PosErr(object_src, object_new), 1e-9);
+    EXPECT_LT(AngleBetween(object_src.q, object_new.q), 1e-9);
+  }
+  // An object that sits in the hand as it did in the source needs no correction.
+  const Pose none = HeldObjectCorrection(X_WE_src, X_WO_src, X_WE_now, Compose(X_WE_now, Compose(Inverse(X_WE_src), X_WO_src)));
+  EXPECT_LT(none.p.norm(), 1e-9);
+  EXPECT_LT(AngleBetween(none.q, Eigen::Quaterniond::Identity()), 1e-9);
+}
+
 // ---- perturbation ---------------------------------------------------------------------------
 
 TEST(AugmentPerturbationTest, StaysWithinRotationTranslationAndWorkspace) {
@@ -492,6 +512,35 @@ TEST(AugmentAttemptTest, NoPerturbUsesFiveInterpolationStepsAndNoPerturbation) {
   EXPECT_EQ(r->perturbation_steps, 0);
   EXPECT_EQ(r->bridging_steps, 10);  // 5 per subtask, 2 subtasks
   EXPECT_TRUE(r->perturbations.empty());
+}
+
+TEST(AugmentAttemptTest, HeldObjectCorrectionAppliesOnlyWhenAskedAndHolding) {
+  AugmentOptions o;
+  o.perturb = false;
+  o.held_object_correction = true;
+  auto gen = Generator::Create(StackSource(), o);
+  ASSERT_TRUE(gen.ok()) << gen.status();
+  auto r = (*gen)->Attempt(16, 0);
+  ASSERT_TRUE(r.ok()) << r.status();
+  // Applied at stack's one junction when cube A is in the hand there (never at subtask 0): the grasp
+  // signal at the first step of the second bridging tells.
+  const data::EpisodeRecord& rec = r->record;
+  int second_bridge = -1;
+  for (size_t t = 1; t < rec.segment_kind.size(); ++t) {
+    if (rec.segment_kind[t] == static_cast<int>(data::SegmentKind::kBridging) &&
+        rec.segment_kind[t - 1] == static_cast<int>(data::SegmentKind::kTask)) {
+      second_bridge = static_cast<int>(t);
+      break;
+    }
+  }
+  ASSERT_GE(second_bridge, 0);
+  EXPECT_EQ(r->held_object_corrections, rec.subtask_term_signals.at("grasp")[second_bridge]);
+  o.held_object_correction = false;
+  auto plain = Generator::Create(StackSource(), o);
+  ASSERT_TRUE(plain.ok());
+  auto p = (*plain)->Attempt(16, 0);
+  ASSERT_TRUE(p.ok());
+  EXPECT_EQ(p->held_object_corrections, 0);
 }
 
 TEST(AugmentAttemptTest, SameSeedAndIndexGiveTheSameEpisode) {

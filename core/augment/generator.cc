@@ -111,6 +111,12 @@ std::vector<Pose> TransformSegment(const std::vector<Pose>& X_W_targets_src, con
   return out;
 }
 
+Pose HeldObjectCorrection(const Pose& X_WE_src, const Pose& X_WO_src, const Pose& X_WE_now, const Pose& X_WO_now) {
+  const Pose X_EO_src = Compose(Inverse(X_WE_src), X_WO_src);
+  const Pose X_EO_now = Compose(Inverse(X_WE_now), X_WO_now);
+  return Compose(X_EO_src, Inverse(X_EO_now));
+}
+
 double PoseDistance(const Pose& a, const Pose& b) { return (a.p - b.p).norm() + AngleBetween(a.q, b.q); }
 
 // ---- Generator -------------------------------------------------------------------------------
@@ -243,7 +249,14 @@ absl::StatusOr<AttemptResult> Generator::Attempt(uint64_t seed, int64_t index) {
     rec.src_demo_labels.push_back(d.name);
     const int s = seg_start(d, i), e = seg_end(d, i);
     const std::vector<Pose> src(d.target_pose_W.begin() + s, d.target_pose_W.begin() + e);
-    const std::vector<Pose> targets = TransformSegment(src, d.subtask_object_pose_W[i][s], X_W_obj_now);
+    std::vector<Pose> targets = TransformSegment(src, d.subtask_object_pose_W[i][s], X_W_obj_now);
+    if (o.held_object_correction && i > 0 && env.IsGrasping(spec.subtasks[i - 1].object)) {
+      const std::string& held = spec.subtasks[i - 1].object;
+      const Pose correction = HeldObjectCorrection(d.eef_pose_W[s], d.subtask_object_pose_W[i - 1][s],
+                                                   env.EefPose_W(), env.ObjectPose_W(held));
+      for (Pose& X : targets) X = Compose(X, correction);
+      ++res.held_object_corrections;
+    }
     // d^B: bridging to the segment's first target (MimicGen's fixed interpolation without perturbation).
     std::vector<Pose> bridge = o.perturb ? PathBetween(env.EefPose_W(), targets.front(), o.path_step_m, o.path_step_rad)
                                          : InterpolateSteps(last_target, targets.front(), o.interpolation_steps);

@@ -66,6 +66,11 @@ struct AugmentOptions {
   // Attempts longer than this many control steps fail (0: three times the task horizon).
   int max_steps = 0;
   bool images = false;  // render both cameras into the observations
+  // Not in MimicGen (off by default): when a segment starts with the previous subtask's object in
+  // the hand, also correct for how that object sits in the hand: targets are right-multiplied by
+  // X_EO_src * inverse(X_EO_now) (X_EO: the held object in the grip-site frame), so the held object,
+  // rather than the hand, follows the source's path relative to the reference object.
+  bool held_object_correction = false;
 };
 
 // INVALID_ARGUMENT naming the field for r outside (0, 180] degrees, t outside (0, 1] m, negative
@@ -95,6 +100,11 @@ std::vector<Pose> InterpolateSteps(const Pose& X_from, const Pose& X_to, int n);
 std::vector<Pose> TransformSegment(const std::vector<Pose>& X_W_targets_src, const Pose& X_W_obj_src,
                                    const Pose& X_W_obj_now);
 
+// The right-multiplied correction of the held-object option: X_EO_src * inverse(X_EO_now), with
+// X_EO = inverse(X_WE) * X_WO the held object in the grip-site frame. A hand at X_WE_src * correction
+// holds the object (as it sits now) at the pose it had in the source.
+Pose HeldObjectCorrection(const Pose& X_WE_src, const Pose& X_WO_src, const Pose& X_WE_now, const Pose& X_WO_now);
+
 // MimicGen's pose distance for source selection: position distance (m) + rotation angle (rad).
 double PoseDistance(const Pose& a, const Pose& b);
 
@@ -106,6 +116,7 @@ struct AttemptResult {
   std::string failure;  // why a failed attempt failed ("no success", "too long", "sim: ...")
   data::EpisodeRecord record;  // the executed episode (success or not)
   int perturbation_steps = 0, bridging_steps = 0, task_steps = 0;
+  int held_object_corrections = 0;  // segments re-targeted with the held-object correction
   // Perturbation targets drawn, with the poses they were drawn from (for tests of the bounds).
   std::vector<std::pair<Pose, Pose>> perturbations;
   // Per junction: the first target of the segment, the last waypoint the bridging commanded, and

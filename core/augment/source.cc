@@ -66,6 +66,7 @@ absl::StatusOr<SourceDemo> MakeSourceDemo(const sim::TaskSpec& spec, const data:
   d.index = index;
   d.target_pose_W = r.target_pose_W;
   d.gripper_action = r.gripper_action;
+  d.eef_pose_W = r.eef_pose_W.size() == N ? r.eef_pose_W : r.target_pose_W;
   std::vector<std::string> objects, signals;
   for (const auto& [k, v] : r.object_poses_W) objects.push_back(k);
   for (const auto& [k, v] : r.subtask_term_signals) signals.push_back(k);

@@ -22,6 +22,7 @@ struct SourceDemo {
   int index = 0;     // its position among the source's demos (recorded as src_demo_inds)
   std::vector<Pose> target_pose_W;  // the controller targets the source commanded, per step
   std::vector<double> gripper_action;
+  std::vector<Pose> eef_pose_W;  // measured grip-site poses (target poses when the source lacks them)
   // Pose of each subtask's reference object, per step (indexed like TaskSpec::subtasks).
   std::vector<std::vector<Pose>> subtask_object_pose_W;
   // For every subtask but the last: the first step at which its termination signal goes 0 -> 1.

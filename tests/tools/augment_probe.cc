@@ -1,6 +1,6 @@
 // Developer tool: runs a few augmentation attempts and prints, per attempt, how it ended and where
 // the task's objects were at the end (to see why attempts fail). Not a test.
-//   flare_augment_probe SRC.hdf5 ATTEMPTS [perturb 0/1] [noise] [seed]
+//   flare_augment_probe SRC.hdf5 ATTEMPTS [perturb 0/1] [noise] [seed] [held-object correction 0/1]
 #include <cstdio>
 #include <cstdlib>
 
@@ -10,7 +10,7 @@
 
 int main(int argc, char** argv) {
   if (argc < 3) {
-    std::fprintf(stderr, "usage: %s SRC.hdf5 ATTEMPTS [perturb 0/1] [noise] [seed]\n", argv[0]);
+    std::fprintf(stderr, "usage: %s SRC.hdf5 ATTEMPTS [perturb 0/1] [noise] [seed] [held-object correction 0/1]\n", argv[0]);
     return 2;
   }
   auto src = flare::augment::LoadSource(argv[1], "", flare::sim::DefaultTaskConfigDir());
@@ -22,6 +22,7 @@ int main(int argc, char** argv) {
   o.perturb = argc > 3 ? std::atoi(argv[3]) != 0 : true;
   o.action_noise = argc > 4 ? std::atof(argv[4]) : 0.05;
   const uint64_t seed = argc > 5 ? std::strtoull(argv[5], nullptr, 10) : 0;
+  o.held_object_correction = argc > 6 && std::atoi(argv[6]) != 0;
   auto gen = flare::augment::Generator::Create(*src, o);
   if (!gen.ok()) {
     std::fprintf(stderr, "%s\n", gen.status().ToString().c_str());
