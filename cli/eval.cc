@@ -4,6 +4,7 @@
 #include <cstdio>
 #include <algorithm>
 #include <filesystem>
+#include <mutex>
 #include <set>
 
 #include "absl/strings/numbers.h"
@@ -12,6 +13,7 @@
 #include "absl/strings/str_split.h"
 #include "cli/cli.h"
 #include "core/common/paths.h"
+#include "core/common/stats.h"
 #include "core/orchestrator/report.h"
 #include "core/sim/task_spec.h"
 #include "services/orchestrator/farm_setup.h"
@@ -141,6 +143,17 @@ int RunEval(const std::vector<std::string>& argv) {
   std::fprintf(stderr, "flare eval '%s': %zu task(s) x %zu method(s) x %d trials = %d episodes; %s\n",
                spec.evaluation_id.c_str(), spec.task_ids.size(), spec.methods.size(), spec.trials, total,
                setup->description.c_str());
+  // Latencies of this run, for the summary line (the benchmark reads it).
+  std::mutex lat_mu;
+  std::vector<double> control_ms, policy_ms, sim_ms, monitor_ms;
+  setup->links.on_episode = [&](const orch::EpisodeRow&, const orch::EpisodeOutcome* o) {
+    if (o == nullptr) return;
+    std::lock_guard<std::mutex> l(lat_mu);
+    control_ms.insert(control_ms.end(), o->control_step_ms.begin(), o->control_step_ms.end());
+    policy_ms.insert(policy_ms.end(), o->policy_ms.begin(), o->policy_ms.end());
+    sim_ms.insert(sim_ms.end(), o->sim_ms.begin(), o->sim_ms.end());
+    monitor_ms.insert(monitor_ms.end(), o->monitor_ms.begin(), o->monitor_ms.end());
+  };
   absl::StatusOr<std::set<orch::EpisodeKey>> stored = (*db)->FinishedEpisodes(spec.evaluation_id);
   if (!stored.ok()) return Fail(stored.status());
   if (!stored->empty()) std::fprintf(stderr, "resuming: %zu episode(s) already stored\n", stored->size());
@@ -175,8 +188,13 @@ int RunEval(const std::vector<std::string>& argv) {
     return Fail(s);
   }
   std::printf("%s\n%s\n", table.c_str(), detail.c_str());
-  std::printf("ran %d episode(s) in %.0f s (%d skipped as already stored, %d infrastructure retries)\n",
-              stats->episodes_run, stats->wall_s, stats->skipped, stats->infra_retries);
+  std::printf("ran %d episode(s) in %.0f s (%d skipped as already stored, %d infrastructure retries): %.0f episodes/hour\n",
+              stats->episodes_run, stats->wall_s, stats->skipped, stats->infra_retries,
+              stats->wall_s > 0 ? 3600.0 * stats->episodes_run / stats->wall_s : 0.0);
+  auto q = [](const std::vector<double>& v, double p) { return Quantile(v, p); };
+  std::printf("latency ms p50/p99: control step %.3f/%.3f, policy %.3f/%.3f, sim %.3f/%.3f, monitor %.3f/%.3f (%zu steps)\n",
+              q(control_ms, 0.5), q(control_ms, 0.99), q(policy_ms, 0.5), q(policy_ms, 0.99), q(sim_ms, 0.5),
+              q(sim_ms, 0.99), q(monitor_ms, 0.5), q(monitor_ms, 0.99), control_ms.size());
   std::printf("results: %s (evaluation '%s')\nreport:  %s/report.md, results.json, results.csv, success.png%s\n",
               db_path.c_str(), spec.evaluation_id.c_str(), spec.out_dir.c_str(),
               spec.videos_per_cell > 0 ? ", videos/" : "");

@@ -176,7 +176,10 @@ absl::Status WriteBarChartPng(const std::vector<CellSummary>& cells, const std::
   if (tasks.empty()) return absl::InvalidArgumentError("no results to plot");
   const int left = 70, right = 20, top = 50, bottom = 110;
   const int group_w = std::max(60, 28 * static_cast<int>(methods.size()) + 24);
-  const int W = left + right + group_w * static_cast<int>(tasks.size()), H = 460;
+  int legend_w = 0;
+  for (const auto& m : methods) legend_w += 24 + 9 * static_cast<int>(m.size());
+  const int W = std::max({left + right + group_w * static_cast<int>(tasks.size()), left + right + legend_w, 560});
+  const int H = 460;
   const int plot_h = H - top - bottom;
   cv::Mat img(H, W, CV_8UC3, cv::Scalar(255, 255, 255));
   const cv::Scalar palette[] = {{180, 119, 31}, {14, 127, 255}, {44, 160, 44}, {40, 39, 214}, {189, 103, 148},
@@ -188,7 +191,7 @@ absl::Status WriteBarChartPng(const std::vector<CellSummary>& cells, const std::
     cv::putText(img, std::to_string(pct) + "%", {8, y + 5}, cv::FONT_HERSHEY_SIMPLEX, 0.45, cv::Scalar(60, 60, 60), 1,
                 cv::LINE_AA);
   }
-  cv::putText(img, title, {left, 30}, cv::FONT_HERSHEY_SIMPLEX, 0.6, cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
+  cv::putText(img, title, {left, 24}, cv::FONT_HERSHEY_SIMPLEX, 0.55, cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
   const int bar_w = 22;
   for (size_t ti = 0; ti < tasks.size(); ++ti) {
     const int gx = left + static_cast<int>(ti) * group_w + 12;

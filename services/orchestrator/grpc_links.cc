@@ -84,7 +84,7 @@ class GrpcSim : public SimLink {
       req.set_image_height_px(opts_.image_px);
       v1::CreateSessionResponse resp;
       grpc::ClientContext ctx;
-      ctx.set_deadline(After(opts_.unary_deadline_s));
+      ctx.set_deadline(After(opts_.create_session_deadline_s));
       if (auto s = FromGrpcStatus(stub_->CreateSession(&ctx, req, &resp)); !s.ok()) {
         return WithContext(s, absl::StrCat("sim ", address_, " CreateSession"));
       }

@@ -13,6 +13,7 @@ namespace flare::orch {
 
 struct GrpcLinkOptions {
   double unary_deadline_s = 10.0;
+  double create_session_deadline_s = 120.0;  // builds and compiles the task's model on the server
   double stream_deadline_s = 3600.0;  // one episode's streams
   double connect_timeout_s = 5.0;     // waiting for a channel at creation
   int image_px = 84;
