@@ -40,3 +40,5 @@ add_test(NAME policy_server_py_test
   COMMAND /usr/bin/python3 -m pytest -q ${CMAKE_SOURCE_DIR}/tests/python/test_policy_server.py
   WORKING_DIRECTORY ${CMAKE_BINARY_DIR})
 set_tests_properties(policy_server_py_test PROPERTIES ENVIRONMENT "FLARE_BIN=${CMAKE_BINARY_DIR}/bin")
+add_executable(flare_policy_probe tests/tools/policy_probe.cc)
+target_link_libraries(flare_policy_probe PRIVATE flare_policy)

@@ -142,8 +142,10 @@ Batch MakeBatch(const Split& s, const std::vector<int64_t>& idx, int F, int K, i
     std::copy(s.feats.begin() + g * F, s.feats.begin() + (g + 1) * F, px + b * F);
     pt[b] = s.task[g];
     for (int k = 0; k < K; ++k) {
-      const int64_t t = g + k;
-      if (t >= s.end[g] || !s.mask[t]) continue;  // past the demo's end or not a target: weight 0
+      // Past the demo's end the chunk repeats the last action (the expert's final release, which
+      // is otherwise a step or two per demo); a step that is not a target gets weight 0.
+      const int64_t t = std::min(g + k, s.end[g] - 1);
+      if (!s.mask[t]) continue;
       for (int a = 0; a < A; ++a) {
         py[b * K * A + k * A + a] = s.actions[t * A + a];
         pw[b * K * A + k * A + a] = 1.0f;

@@ -1,7 +1,8 @@
 // `flare train`: behaviour cloning of the VLA backbone on every task's data, or of one LoRA adapter on
 // one skill's data with the backbone frozen. Adam at a constant learning rate, the dataset's training
 // mask respected (a step with train_mask 0, e.g. a perturbation step, is never a target, neither as the
-// first action of a chunk nor inside one), a validation split, periodic checkpoints with exact resume,
+// first action of a chunk nor inside one; past a demo's end a chunk repeats its last action), a
+// validation split, periodic checkpoints with exact resume,
 // and determinism for a seed (batches and dropout are drawn from generators keyed by (seed, step)).
 #pragma once
 
