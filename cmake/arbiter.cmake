@@ -16,12 +16,12 @@ add_library(flare_arbiter STATIC
   core/arbiter/arbiter.cc
   core/arbiter/backends.cc
   core/arbiter/episode_io.cc)
-target_link_libraries(flare_arbiter PUBLIC flare_sim CURL::libcurl JPEG::JPEG nlohmann_json::nlohmann_json
+target_link_libraries(flare_arbiter PUBLIC flare_sim CURL::libcurl JPEG::JPEG ${OpenCV_LIBS} nlohmann_json::nlohmann_json
   absl::strings absl::str_format absl::synchronization absl::time)
 
 flare_test(arbiter_parse_test flare_arbiter)
 flare_test(arbiter_oracle_test flare_arbiter)
-flare_test(arbiter_backends_test flare_arbiter PkgConfig::HTTPLIB)
+flare_test(arbiter_backends_test flare_arbiter flare_data PkgConfig::HTTPLIB)
 flare_test(arbiter_core_test flare_arbiter)
 
 add_library(flare_arbiter_service STATIC services/arbiter/arbiter_service.cc services/common/status_map.cc)

@@ -10,6 +10,7 @@
 #include "absl/time/clock.h"
 #include "core/arbiter/arbiter.h"
 #include "core/arbiter/media.h"
+#include "core/data/video_writer.h"
 #include "tests/arbiter_fake_model_server.h"
 
 namespace flare::arbiter {
@@ -325,13 +326,47 @@ TEST_F(BackendTest, GeminiBlockedPromptIsUnavailable) {
   EXPECT_THAT(a.status().message(), HasSubstr("SAFETY"));
 }
 
-TEST_F(BackendTest, OpenAiOnlyMp4IsRejected) {
+TEST_F(BackendTest, OpenAiUndecodableMp4IsRejected) {
   Episode e = CoffeeEpisode();
   e.frames.clear();
   e.video_mp4 = "mp4";
   auto a = OpenAi()->Analyze(e, {});
   EXPECT_EQ(a.status().code(), absl::StatusCode::kInvalidArgument);
-  EXPECT_THAT(a.status().message(), HasSubstr("takes frames"));
+  EXPECT_THAT(a.status().message(), HasSubstr("does not decode"));
+}
+
+TEST_F(BackendTest, OpenAiGetsAnMp4OnlyEpisodeAsKeyframes) {
+  // A real H.264 mp4 of 60 frames, written by the project's video writer.
+  const std::string path = ::testing::TempDir() + "/arbiter_only_video.mp4";
+  {
+    auto w = data::VideoWriter::Create(path, 32, 32, 20);
+    ASSERT_TRUE(w.ok()) << w.status();
+    for (int i = 0; i < 60; ++i) {
+      sim::Image img;
+      img.width_px = img.height_px = 32;
+      img.rgb.assign(32 * 32 * 3, static_cast<uint8_t>(4 * i));
+      ASSERT_TRUE((*w)->AddFrame(img).ok());
+    }
+    ASSERT_TRUE((*w)->Close().ok());
+  }
+  std::ifstream f(path, std::ios::binary);
+  Episode e = CoffeeEpisode();
+  e.frames.clear();
+  e.num_steps = 60;
+  e.video_mp4.assign(std::istreambuf_iterator<char>(f), {});
+  auto frames = DecodeMp4Frames(e.video_mp4);
+  ASSERT_TRUE(frames.ok()) << frames.status();
+  EXPECT_EQ(frames->size(), 60u);
+  EXPECT_EQ(frames->back().step, 59);
+  server_.Script({Text(kPodReset)});
+  auto a = OpenAi()->Analyze(e, {});
+  ASSERT_TRUE(a.ok()) << a.status();
+  EXPECT_EQ(a->recovery_strategy, RecoveryStrategy::kReset);
+  // The request carried keyframes as images, not a video.
+  const auto requests = server_.requests();
+  ASSERT_EQ(requests.size(), 1u);
+  EXPECT_THAT(requests[0].raw_body, HasSubstr("data:image/jpeg;base64,"));
+  EXPECT_THAT(requests[0].raw_body, ::testing::Not(HasSubstr("video/mp4")));
 }
 
 MonitorWindow CoffeeWindow() {

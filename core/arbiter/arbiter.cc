@@ -123,10 +123,17 @@ class ModelAnalyst final : public Analyst {
     if (auto st = CheckCall(call); !st.ok()) return st;
     const bool use_video = !episode.video_mp4.empty() && client_->accepts_video() && options_.send_video_when_available;
     if (episode.frames.empty() && !use_video) {
-      return absl::InvalidArgumentError(episode.video_mp4.empty()
-                                            ? "the episode has no frames"
-                                            : absl::StrCat("the episode has only an mp4, and backend ", backend(),
-                                                           " takes frames"));
+      if (episode.video_mp4.empty()) return absl::InvalidArgumentError("the episode has no frames");
+      // A backend that takes frames gets the video's frames (one per control step).
+      absl::StatusOr<std::vector<Frame>> decoded = DecodeMp4Frames(episode.video_mp4);
+      if (!decoded.ok()) {
+        return absl::InvalidArgumentError(absl::StrCat("the episode has only an mp4, which backend ", backend(),
+                                                       " needs as frames: ", decoded.status().message()));
+      }
+      Episode with_frames = episode;
+      with_frames.frames = *std::move(decoded);
+      with_frames.video_mp4.clear();
+      return Analyze(with_frames, call);
     }
     if (auto st = CheckFrames(episode.frames); !st.ok()) return st;
     const TaskContext task = CompleteContext(entry, episode.task);

@@ -4,7 +4,12 @@
 
 #include <csetjmp>
 #include <cstdio>
+#include <filesystem>
+#include <fstream>
 #include <memory>
+#include <opencv2/imgproc.hpp>
+#include <opencv2/videoio.hpp>
+#include <unistd.h>
 
 #include "absl/strings/str_cat.h"
 
@@ -134,6 +139,46 @@ absl::StatusOr<sim::Image> DecodeJpeg(const std::string& jpeg) {
 absl::StatusOr<std::string> FrameJpeg(const FrameImage& image, int quality) {
   if (!image.jpeg.empty()) return image.jpeg;
   return EncodeJpeg(image.rgb, quality);
+}
+
+absl::StatusOr<std::vector<Frame>> DecodeMp4Frames(const std::string& mp4, const std::string& camera,
+                                                   int step_stride) {
+  if (mp4.empty()) return absl::InvalidArgumentError("the mp4 is empty");
+  if (step_stride < 1) return absl::InvalidArgumentError("step_stride must be >= 1");
+  // FFmpeg (through OpenCV) reads from a file: a private temporary one, removed on every way out.
+  std::string path = (std::filesystem::temp_directory_path() / ("flare-arbiter-XXXXXX")).string();
+  const int fd = mkstemp(path.data());
+  if (fd < 0) return absl::InternalError("cannot create a temporary file for the mp4");
+  close(fd);
+  struct Remove {
+    std::string p;
+    ~Remove() { std::remove(p.c_str()); }
+  } remove{path};
+  {
+    std::ofstream f(path, std::ios::binary | std::ios::trunc);
+    f.write(mp4.data(), static_cast<std::streamsize>(mp4.size()));
+    if (!f) return absl::InternalError("cannot write the mp4 to a temporary file");
+  }
+  cv::VideoCapture cap(path, cv::CAP_FFMPEG);
+  if (!cap.isOpened()) return absl::InvalidArgumentError("the video does not decode as an mp4");
+  std::vector<Frame> frames;
+  cv::Mat bgr, rgb;
+  while (cap.read(bgr)) {
+    if (bgr.empty() || bgr.type() != CV_8UC3) continue;
+    cv::cvtColor(bgr, rgb, cv::COLOR_BGR2RGB);
+    Frame f;
+    f.step = static_cast<int>(frames.size()) * step_stride;
+    f.time_s = f.step * sim::kControlPeriod_s;
+    FrameImage img;
+    img.name = camera;
+    img.rgb.width_px = rgb.cols;
+    img.rgb.height_px = rgb.rows;
+    img.rgb.rgb.assign(rgb.data, rgb.data + rgb.total() * 3);
+    f.images.push_back(std::move(img));
+    frames.push_back(std::move(f));
+  }
+  if (frames.empty()) return absl::InvalidArgumentError("the mp4 holds no decodable frames");
+  return frames;
 }
 
 }  // namespace flare::arbiter

@@ -27,6 +27,12 @@ absl::StatusOr<std::string> EncodeJpeg(const sim::Image& image, int quality);
 // Decodes a JPEG to RGB. INVALID_ARGUMENT for bytes that are not a JPEG.
 absl::StatusOr<sim::Image> DecodeJpeg(const std::string& jpeg);
 
+// Decodes an mp4 (the bytes of the file) into frames: frame i gets step i * step_stride and
+// time_s = step * control_period_s, with the image under `camera`. For backends that take frames
+// (openai) when an episode arrives as a video only. INVALID_ARGUMENT for bytes that do not decode.
+absl::StatusOr<std::vector<Frame>> DecodeMp4Frames(const std::string& mp4, const std::string& camera = "agentview_image",
+                                                   int step_stride = 1);
+
 // The JPEG of a frame image (its own bytes when already encoded).
 absl::StatusOr<std::string> FrameJpeg(const FrameImage& image, int quality);
 

@@ -31,7 +31,9 @@ absl::StatusOr<MonitorVerdict> OracleMonitor::Judge(const MonitorQuery& query) {
   MonitorVerdict out;
   out.confidence = v.confidence;
   out.rationale = absl::StrCat("[oracle] ", v.rationale);
-  if (v.undecided) {
+  if (v.unrecoverable) {
+    out.kind = MonitorVerdict::Kind::kUnrecoverable;
+  } else if (v.undecided) {
     out.kind = MonitorVerdict::Kind::kUndecided;
   } else if (!v.reset_skill.empty()) {
     out.kind = MonitorVerdict::Kind::kReset;

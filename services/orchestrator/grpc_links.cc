@@ -327,7 +327,9 @@ class GrpcMonitor : public MonitorLink {
     MonitorVerdict out;
     out.confidence = v.confidence();
     out.rationale = absl::StrCat("[", v.backend(), "] ", v.rationale());
-    if (v.undecided()) {
+    if (v.unrecoverable()) {
+      out.kind = MonitorVerdict::Kind::kUnrecoverable;
+    } else if (v.undecided()) {
       out.kind = MonitorVerdict::Kind::kUndecided;
     } else if (!v.reset_skill().empty()) {
       out.kind = MonitorVerdict::Kind::kReset;
