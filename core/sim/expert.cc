@@ -138,7 +138,7 @@ Pose At(const Eigen::Vector3d& p, const Eigen::Quaterniond& q) {
 
 // Pick `object` from the top: hover, descend to `grasp_height_m` above its frame, close, lift.
 void AddPick(std::vector<Phase>& plan, const std::string& object, double grasp_height_m, double lift_z_m,
-             const Style& st, std::function<Eigen::Quaterniond(const Env&)> grasp_q) {
+             const Style& st, std::function<Eigen::Quaterniond(const Env&)> grasp_q, double descend_tol_m) {
   auto q_memo = std::make_shared<Eigen::Quaterniond>(Eigen::Quaterniond::Identity());
   plan.push_back({"approach_" + object,
                   [=](const Env& env) {
@@ -158,13 +158,15 @@ void AddPick(std::vector<Phase>& plan, const std::string& object, double grasp_h
                     const Pose X = env.ObjectPose_W(object);
                     return At(X.p + Eigen::Vector3d(0, 0, grasp_height_m + st.grasp_dz_m), *q_memo);
                   },
-                  st.open, 0.004, 0.05, 0, 60, 0.8});
-  plan.push_back({"close_" + object,
-                  [=](const Env& env) {
+                  st.open, descend_tol_m, 0.05, 0, 60, 0.8});
+  // The hand holds still where the descent ended while the fingers close: chasing the object
+  // as the pads push it would shove a light one (the 9 g pod) out of the closing fingers.
+  auto close_at = std::make_shared<Pose>();
+  plan.push_back({"close_" + object, [=](const Env&) { return *close_at; }, kClose, 1.0, 10.0, st.pause_steps + 4,
+                  st.pause_steps + 4, 1.0, [=](const Env& env) {
                     const Pose X = env.ObjectPose_W(object);
-                    return At(X.p + Eigen::Vector3d(0, 0, grasp_height_m + st.grasp_dz_m), *q_memo);
-                  },
-                  kClose, 1.0, 10.0, st.pause_steps + 4, st.pause_steps + 4});
+                    *close_at = At(X.p + Eigen::Vector3d(0, 0, grasp_height_m + st.grasp_dz_m), *q_memo);
+                  }});
   const int approach = static_cast<int>(plan.size()) - 3;
   plan.push_back({"lift_" + object,
                   [=](const Env& env) {
@@ -302,7 +304,7 @@ absl::StatusOr<std::unique_ptr<ScriptedExpert>> ScriptedExpert::Create(const Tas
   switch (spec.kind) {
     case TaskKind::kStack:
     case TaskKind::kStackThree: plan = StackPlan(spec, st); break;
-    case TaskKind::kCoffee: plan = CoffeePlan(st); break;
+    case TaskKind::kCoffee: plan = CoffeePlan(spec, st); break;
     case TaskKind::kThreading: plan = ThreadingPlan(st); break;
     case TaskKind::kThreePieceAssembly: return MakeThreePieceExpert(st);
   }

@@ -66,15 +66,16 @@ double NearestSymmetricYaw(double reference, double offset, double period, doubl
 Eigen::Quaterniond GraspAboutBoxAxes(const Env& env, const std::string& object);
 Pose CarryTargetYaw(const Env& env, const std::string& object, const Eigen::Vector3d& p_WO_target,
                     double yaw_error_rad);
-// Pick `object` from the top: hover, descend to `grasp_height_m` above its frame, close, lift.
+// Pick `object` from the top: hover, descend to `grasp_height_m` above its frame (to within
+// `descend_tol_m`), close, lift.
 void AddPick(std::vector<Phase>& plan, const std::string& object, double grasp_height_m, double lift_z_m,
-             const Style& st, std::function<Eigen::Quaterniond(const Env&)> grasp_q);
+             const Style& st, std::function<Eigen::Quaterniond(const Env&)> grasp_q, double descend_tol_m = 0.004);
 // Place the held object: carry above the goal, align there, lower, release, retreat.
 void AddPlace(std::vector<Phase>& plan, const std::string& object, std::function<PlaceGoal(const Env&)> goal,
               double above_m, const Style& st, double pos_tol_m = 0.003);
 
 std::vector<Phase> StackPlan(const TaskSpec& spec, const Style& st);
-std::vector<Phase> CoffeePlan(const Style& st);
+std::vector<Phase> CoffeePlan(const TaskSpec& spec, const Style& st);
 std::vector<Phase> ThreadingPlan(const Style& st);
 // ThreePieceAssembly has its own phase machine (retries need branches); see expert_assembly.cc.
 std::unique_ptr<ScriptedExpert> MakeThreePieceExpert(const Style& st);
