@@ -44,10 +44,21 @@ absl::StatusOr<MethodAdapters> AdaptersFor(const std::string& task_id, Method me
   auto has = [&](const std::string& id) { return std::find(ids.begin(), ids.end(), id) != ids.end(); };
   MethodAdapters a;
   const bool base_family = method == Method::kBase || method == Method::kResetOnly;
-  a.task_adapter_id = absl::StrCat(task_id, base_family ? "_base" : "_retry");
-  if (!has(a.task_adapter_id)) {
+  // The first name present wins: <task>_base or <task>_noperturb (trained without perturbation &
+  // bridging); <task>_retry or <task> (trained with it).
+  const std::vector<std::string> names = base_family
+                                             ? std::vector<std::string>{task_id + "_base", task_id + "_noperturb"}
+                                             : std::vector<std::string>{task_id + "_retry", task_id};
+  for (const std::string& n : names) {
+    if (has(n)) {
+      a.task_adapter_id = n;
+      break;
+    }
+  }
+  if (a.task_adapter_id.empty()) {
     return absl::InvalidArgumentError(absl::StrCat("method '", MethodName(method), "' on task '", task_id,
-                                                   "' needs adapter '", a.task_adapter_id, "', which the policy lacks (",
+                                                   "' needs adapter '", absl::StrJoin(names, "' or '"),
+                                                   "', which the policy lacks (",
                                                    ids.empty() ? "none loaded" : absl::StrJoin(ids, ", "), ")"));
   }
   if (MethodUsesMonitor(method)) {

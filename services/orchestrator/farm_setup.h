@@ -32,7 +32,7 @@ struct FarmSetup {
 absl::StatusOr<FarmSetup> MakeFarm(const FarmOptions& options);
 
 // Each method's adapters for `task`, by the naming convention of the shipped models:
-//   base -> <task>_base; retry, flare, oracle -> <task>_retry; reset_only -> <task>_base;
+//   base, reset_only -> <task>_base (or <task>_noperturb); retry, flare, oracle -> <task>_retry (or <task>);
 //   reset skills (monitored methods) -> every <task>_reset_<object>.
 // INVALID_ARGUMENT naming the missing adapter.
 absl::StatusOr<MethodAdapters> AdaptersFor(const std::string& task_id, Method method,
