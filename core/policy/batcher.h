@@ -1,7 +1,8 @@
 // Batches concurrent inference requests from many sessions into one forward pass, whatever adapter
-// each names (Policy::InferBatch runs mixed adapters per row). A batch closes when it holds
-// max_batch requests or when its oldest request has waited max_delay, whichever comes first, so the
-// delay a request can pick up from batching is bounded.
+// each names (Policy::InferBatch runs mixed adapters per row). Requests that arrive while a forward
+// pass runs are batched into the next one (up to max_batch); the calling threads run the passes
+// themselves (leader/follower), so a request waits at most for the pass in progress, plus max_delay
+// when that is set (an extra wait for a fuller batch; 0, the default, adds none).
 #pragma once
 
 #include <functional>
@@ -15,14 +16,14 @@ namespace flare::policy {
 
 struct BatcherOptions {
   int max_batch = 16;
-  absl::Duration max_delay = absl::Microseconds(500);
+  absl::Duration max_delay = absl::ZeroDuration();
 };
 
 class Batcher {
  public:
-  // `policy` must outlive the batcher. One worker thread runs the batches.
+  // `policy` must outlive the batcher.
   Batcher(Policy* policy, const BatcherOptions& options);
-  ~Batcher();  // finishes queued requests, then stops
+  ~Batcher();  // waits for passes in progress
   Batcher(const Batcher&) = delete;
   Batcher& operator=(const Batcher&) = delete;
 

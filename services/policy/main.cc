@@ -29,7 +29,7 @@ ABSL_FLAG(std::string, model, "", "Backbone directory (policy_config.json, model
 ABSL_FLAG(std::string, adapter_root, "", "Directory adapters are loaded from; empty: <model>/adapters.");
 ABSL_FLAG(bool, load_all_adapters, true, "Load every adapter under the adapter root at start.");
 ABSL_FLAG(int, max_batch, 16, "Most requests per forward pass.");
-ABSL_FLAG(double, max_batch_delay_ms, 0.5, "Longest a request waits for others to join its batch.");
+ABSL_FLAG(double, max_batch_delay_ms, 0.0, "Longest a request waits for others to join its batch.");
 ABSL_FLAG(int, threads, 1, "libtorch intra-op threads.");
 ABSL_FLAG(double, shutdown_grace_s, 5.0, "On SIGTERM/SIGINT, seconds in-flight calls get before cancellation.");
 

@@ -16,6 +16,7 @@
 #include "absl/flags/flag.h"
 #include "absl/flags/parse.h"
 #include "core/common/stats.h"
+#include "core/policy/batcher.h"
 #include "core/policy/policy.h"
 #include "services/common/metrics.h"
 #include "services/policy/policy_service.h"
@@ -24,7 +25,7 @@ ABSL_FLAG(std::string, model, "models/vla_lowdim", "Backbone directory with adap
 ABSL_FLAG(int, requests, 2000, "Requests per latency measurement.");
 ABSL_FLAG(double, seconds, 5.0, "Duration of each throughput measurement.");
 ABSL_FLAG(int, max_batch, 16, "Server batching limit.");
-ABSL_FLAG(double, max_batch_delay_ms, 0.5, "Server batching delay.");
+ABSL_FLAG(double, max_batch_delay_ms, 0.0, "Server batching delay.");
 
 namespace {
 
@@ -136,6 +137,21 @@ int main(int argc, char** argv) {
   std::printf("%-58s %lld params, %lld bytes\n", "adapter size", static_cast<long long>(info->parameter_count),
               static_cast<long long>(info->memory_bytes));
 
+  // The batcher alone (no gRPC): one client, then 8 client threads.
+  {
+    flare::policy::BatcherOptions bopt;
+    bopt.max_batch = absl::GetFlag(FLAGS_max_batch);
+    bopt.max_delay = absl::Microseconds(static_cast<int64_t>(absl::GetFlag(FLAGS_max_batch_delay_ms) * 1000));
+    flare::policy::Batcher batcher(&policy, bopt);
+    std::vector<double> bt;
+    for (int i = 0; i < n; ++i) {
+      const double t0 = NowS();
+      (void)batcher.Infer(SampleRequest(adapters[0], i));
+      bt.push_back(NowS() - t0);
+    }
+    Report("in-process Batcher::Infer, 1 client", bt);
+  }
+
   // gRPC on loopback.
   flare::metrics::Registry registry;
   flare::policy::BatcherOptions bo;
@@ -195,11 +211,19 @@ int main(int argc, char** argv) {
     for (auto& t : threads) t.join();
     return rate;
   };
-  const double one = throughput(1), four = throughput(4), one_again = throughput(1);
-  std::printf("%-58s %8.1f req/s\n", "8 sessions on 1 adapter", one);
-  std::printf("%-58s %8.1f req/s\n", "8 sessions on 4 adapters", four);
-  std::printf("%-58s %8.1f req/s\n", "8 sessions on 1 adapter (repeat)", one_again);
-  std::printf("%-58s %8.3f\n", "throughput ratio 4 adapters / 1 adapter", four / (0.5 * (one + one_again)));
+  (void)throughput(4);  // warm-up: threads, channels, instruction cache
+  // Interleaved rounds, medians: the machine is shared, so single rounds drift.
+  std::vector<double> ones, fours;
+  for (int round = 0; round < 3; ++round) {
+    ones.push_back(throughput(1));
+    fours.push_back(throughput(4));
+  }
+  const double one = flare::Quantile(ones, 0.5), four = flare::Quantile(fours, 0.5);
+  std::printf("%-58s %8.1f req/s (rounds:", "8 sessions on 1 adapter, median of 3", one);
+  for (double v : ones) std::printf(" %.0f", v);
+  std::printf(")\n%-58s %8.1f req/s (rounds:", "8 sessions on 4 adapters, median of 3", four);
+  for (double v : fours) std::printf(" %.0f", v);
+  std::printf(")\n%-58s %8.3f\n", "throughput ratio 4 adapters / 1 adapter", four / one);
   server->Shutdown();
   return 0;
 }
