@@ -221,8 +221,15 @@ def evaluated_farm(farm, client_module):
         except fc.errors.NotFound:
             return False
     wait_for(startup_done, 300, f"the start-up evaluation '{farm.eval_id}' ({farm.eval_size} episodes)")
-    progress = list(c.run_evaluation("topple", tasks=[TASK], methods=["oracle"], trials=1, horizon=60,
-                                     faults=[fc.Fault(step=5, kind="topple", object="coffee_pod")]))
+    # The start-up evaluation writes its reports after its last row; until then the farm is busy.
+    def topple():
+        try:
+            return list(c.run_evaluation("topple", tasks=[TASK], methods=["oracle"], trials=1, horizon=60,
+                                         faults=[fc.Fault(step=5, kind="topple", object="coffee_pod")]))
+        except fc.errors.Unavailable as e:
+            assert "another evaluation is running" in e.details, e
+            return None
+    progress = wait_for(topple, 120, "the farm to accept a second evaluation")
     farm.topple_progress = progress
     farm.client = c
     # Two scrapes after the last episode, so that every series has its final value.
