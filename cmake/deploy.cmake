@@ -18,7 +18,8 @@ add_custom_target(flare_python_stubs ALL DEPENDS ${FLARE_PY_GEN}/flare/v1/orches
 
 # Prometheus configuration and rules (Debian's promtool), alert logic unit-tested.
 add_test(NAME deploy_promtool_config_test
-  COMMAND promtool check config ${CMAKE_SOURCE_DIR}/deploy/prometheus/prometheus.yml)
+  COMMAND promtool check config ${CMAKE_SOURCE_DIR}/deploy/prometheus/prometheus.yml
+          ${CMAKE_SOURCE_DIR}/deploy/prometheus/prometheus-k8s.yml)
 add_test(NAME deploy_promtool_rules_test
   COMMAND promtool check rules ${CMAKE_SOURCE_DIR}/deploy/prometheus/rules/recording.yml
           ${CMAKE_SOURCE_DIR}/deploy/prometheus/rules/alerts.yml)
@@ -32,3 +33,12 @@ add_test(NAME deploy_py_test
   WORKING_DIRECTORY ${CMAKE_BINARY_DIR})
 set_tests_properties(deploy_py_test PROPERTIES TIMEOUT 600
   ENVIRONMENT "FLARE_BIN=${CMAKE_BINARY_DIR}/bin;FLARE_CLIENT_GEN_DIR=${FLARE_PY_GEN}")
+
+# kubectl's own rendering of the Kustomize overlay, where kubectl is installed (it is not in the install
+# script: the Python check in tests/deploy/test_deploy_k8s.py covers the manifests either way).
+find_program(FLARE_KUBECTL kubectl)
+if(FLARE_KUBECTL)
+  add_test(NAME deploy_k8s_kustomize_test COMMAND ${FLARE_KUBECTL} kustomize ${CMAKE_SOURCE_DIR}/deploy/k8s)
+else()
+  message(STATUS "kubectl not found: deploy_k8s_kustomize_test not registered (the Python manifest check runs)")
+endif()

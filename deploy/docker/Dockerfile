@@ -3,14 +3,15 @@
 # shared libraries they link (tests/deploy/test_deploy_compose.py checks this list against `ldd` of the
 # built binaries), no compilers. One target per service:
 #   docker build -f deploy/docker/Dockerfile --target sim .       (also policy, arbiter, orchestrator,
-#   prometheus); docker-compose.yml builds them all.
+#   client, prometheus); docker-compose.yml builds the services, deploy/k8s also uses client.
 FROM debian:bookworm AS build
 COPY scripts/install-deps.sh /src/scripts/install-deps.sh
 RUN bash /src/scripts/install-deps.sh
 COPY . /src
 WORKDIR /src
 RUN cmake -S . -B build -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo \
- && cmake --build build --target flare flare-health flare-sim flare-policy flare-arbiter flare-orchestrator
+ && cmake --build build --target flare flare-health flare-sim flare-policy flare-arbiter flare-orchestrator \
+      flare_python_stubs
 
 FROM debian:bookworm-slim AS runtime
 RUN apt-get update -qq && apt-get install -y -qq --no-install-recommends \
@@ -50,6 +51,18 @@ COPY deploy/docker/expand-replicas.sh /usr/local/bin/flare-expand-replicas
 EXPOSE 50054 9104
 ENTRYPOINT ["/usr/local/bin/flare-orchestrator"]
 CMD ["--port=50054", "--metrics_port=9104", "--out_dir=/results"]
+
+# The Python client (python3 -m flare_client), with the stubs the build generated: the k8s evaluation Job.
+FROM debian:bookworm-slim AS client
+RUN apt-get update -qq && apt-get install -y -qq --no-install-recommends python3-grpcio python3-protobuf \
+      python3-numpy \
+    && rm -rf /var/lib/apt/lists/*
+COPY --from=build /src/clients/python /opt/flare/clients/python
+COPY --from=build /src/build/python_gen /opt/flare/python_gen
+ENV PYTHONPATH=/opt/flare/clients/python FLARE_CLIENT_GEN_DIR=/opt/flare/python_gen
+RUN useradd --system --uid 10001 flare
+USER flare
+ENTRYPOINT ["/usr/bin/python3", "-m", "flare_client"]
 
 # Prometheus from Debian's package (the version the tests check the configuration with).
 FROM debian:bookworm-slim AS prometheus

@@ -231,6 +231,7 @@ def evaluated_farm(farm, client_module):
             return None
     progress = wait_for(topple, 120, "the farm to accept a second evaluation")
     farm.topple_progress = progress
+    farm.evaluations = [farm.eval_id, "topple"]  # every evaluation run on this farm, for the metrics' totals
     farm.client = c
     # Two scrapes after the last episode, so that every series has its final value.
     time.sleep(3)

@@ -94,9 +94,10 @@ def test_the_example_notebook_runs(evaluated_farm, tmp_path):
                # The other replica: flare-sim crashes creating a second OSMesa renderer in one process
                # (core/sim/renderer.cc, reported in docs/deployment.md), and the test above rendered on [0].
                FLARE_SIM=evaluated_farm.grpc["sim"][1], FLARE_POLICY=evaluated_farm.grpc["policy"][0],
-               FLARE_NOTEBOOK_TRIALS="1", FLARE_NOTEBOOK_HORIZON="15",
+               FLARE_NOTEBOOK_TRIALS="1", FLARE_NOTEBOOK_HORIZON="15", FLARE_NOTEBOOK_EVAL_ID="notebook",
                PYTHONPATH=os.path.join(ROOT, "clients", "python"))
     out = tmp_path / "evaluate.out.ipynb"
+    evaluated_farm.evaluations.append("notebook")
     run(["jupyter", "nbconvert", "--to", "notebook", "--execute", "--ExecutePreprocessor.timeout=240",
          "--output", str(out), nb], env=env, timeout=300)
     cells = json.load(open(out))["cells"]
@@ -105,3 +106,20 @@ def test_the_example_notebook_runs(evaluated_farm, tmp_path):
     assert any("image/png" in o.get("data", {}) for o in outputs), "the notebook drew no plot"
     text = "".join("".join(o.get("text", "")) for o in outputs)
     assert "episodes done: 2 / 2" in text, text
+
+
+def test_the_command_line_resumes_a_finished_evaluation_and_prints_rows(evaluated_farm):
+    env = dict(os.environ, PYTHONPATH=os.path.join(ROOT, "clients", "python"))
+    f = evaluated_farm.orch_flags
+    base = ["/usr/bin/python3", "-m", "flare_client"]
+    r = run(base + ["eval", "--orchestrator", evaluated_farm.grpc["orchestrator"][0], "--id", f["eval_id"],
+                    "--tasks", f["eval_tasks"], "--methods", f["eval_methods"], "--trials", f["eval_trials"],
+                    "--horizon", f["eval_horizon"]], env=env)
+    assert f"finished: {evaluated_farm.eval_size} / {evaluated_farm.eval_size} episodes" in r.stdout
+    r = run(base + ["results", "--orchestrator", evaluated_farm.grpc["orchestrator"][0], "--id", f["eval_id"]],
+            env=env)
+    lines = r.stdout.strip().splitlines()
+    assert lines[0].startswith("evaluation_id,task,method,trial") and len(lines) == 1 + evaluated_farm.eval_size
+    r = run(base + ["results", "--orchestrator", evaluated_farm.grpc["orchestrator"][0], "--id", "never"], ok=False,
+            env=env)
+    assert r.returncode == 2 and "NOT_FOUND" in r.stderr and "never" in r.stderr

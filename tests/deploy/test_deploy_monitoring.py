@@ -58,7 +58,7 @@ def test_rules_load_and_no_alert_fires_on_a_healthy_farm(evaluated_farm):
 
 
 def test_the_recorded_success_rate_matches_the_stored_results(evaluated_farm):
-    rows = evaluated_farm.client.results(evaluated_farm.eval_id) + evaluated_farm.client.results("topple")
+    rows = [r for e in evaluated_farm.evaluations for r in evaluated_farm.client.results(e)]
     want = {}
     for r in rows:
         s, n = want.get((r["task"], r["method"]), (0, 0))
