@@ -4,6 +4,7 @@
 
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
+#include <unistd.h>
 
 #include <filesystem>
 #include <fstream>
@@ -38,7 +39,7 @@ LoraAdapter SampleAdapter() {
 }
 
 std::string FreshDir(const std::string& name) {
-  const std::string d = ::testing::TempDir() + "/adapter_test_" + name;
+  const std::string d = ::testing::TempDir() + "/adapter_test_" + std::to_string(getpid()) + "_" + name;
   fs::remove_all(d);
   return d;
 }

@@ -3,6 +3,7 @@
 
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
+#include <unistd.h>
 
 #include <cstring>
 #include <filesystem>
@@ -55,7 +56,7 @@ TEST(SafetensorsTest, RoundTripKeepsTensorsAndMetadata) {
 }
 
 TEST(SafetensorsTest, FileRoundTripIsAtomicAndReadable) {
-  const std::string dir = ::testing::TempDir() + "/st_rt";
+  const std::string dir = ::testing::TempDir() + "/st_rt_" + std::to_string(getpid());
   std::filesystem::create_directories(dir);
   const std::string path = dir + "/x.safetensors";
   ASSERT_TRUE(WriteSafetensors(path, Sample()).ok());

@@ -6,6 +6,7 @@
 #include <filesystem>
 #include <random>
 #include <string>
+#include <unistd.h>
 
 #include <gtest/gtest.h>
 
@@ -18,6 +19,10 @@
 namespace flare::policy::testing {
 
 namespace fs = std::filesystem;
+
+// ctest runs every test of a suite in its own process, in parallel: each process keeps its files
+// apart, or one suite's set-up would overwrite another's model mid-read.
+inline std::string FixtureDir() { return ::testing::TempDir() + "/policy_runtime_" + std::to_string(getpid()); }
 
 // The expert of the synthetic task: move toward the first object, gripper by height.
 inline sim::Action SyntheticAction(const sim::Observation& o, double bias) {
@@ -32,7 +37,7 @@ inline sim::Action SyntheticAction(const sim::Observation& o, double bias) {
 // `demos` episodes of 30 steps that reach toward an object; steps with t % 3 == 1 are masked out and carry `masked_value` in every
 // action dimension (a perturbation the policy must never learn).
 inline std::string WriteDataset(const std::string& name, int demos, double bias, double masked_value = 0.0) {
-  const std::string dir = ::testing::TempDir() + "/policy_runtime";
+  const std::string dir = FixtureDir();
   fs::create_directories(dir);
   const std::string path = dir + "/" + name + ".hdf5";
   data::DatasetWriterOptions wo;
@@ -102,7 +107,7 @@ inline TrainOptions SmallOptions(const std::string& data, const std::string& out
 }
 
 inline std::string Fresh(const std::string& name) {
-  const std::string d = ::testing::TempDir() + "/policy_runtime/" + name;
+  const std::string d = FixtureDir() + "/" + name;
   fs::remove_all(d);
   return d;
 }
