@@ -152,7 +152,7 @@ TEST(EpisodeTest, MethodsWithoutMonitorIgnoreOne) {
 TEST(EpisodeTest, AHangingMonitorNeverStallsControl) {
   InProcessSim sim(sim::DefaultTaskConfigDir());
   ExpertPolicy policy(&sim);
-  testing::SlowMonitor monitor(std::chrono::milliseconds(1000));
+  testing::HangingMonitor monitor;  // answers nothing until the episode is over
   RunnerOptions o;
   o.monitor_timeout_s = 0.05;
   absl::StatusOr<EpisodeOutcome> out =
@@ -160,7 +160,11 @@ TEST(EpisodeTest, AHangingMonitorNeverStallsControl) {
   ASSERT_TRUE(out.ok()) << out.status();
   EXPECT_TRUE(out->success);  // the task went on without verdicts
   EXPECT_TRUE(out->monitor_unavailable);
-  EXPECT_LE(monitor.answered.load(), 1);
+  EXPECT_TRUE(out->monitor_ms.empty());
+  // One frame stayed in flight the whole episode and newer frames replaced the one waiting behind
+  // it; at most that waiting frame is judged once the episode ends and the hang is released.
+  EXPECT_GE(monitor.calls, 1);
+  EXPECT_LE(monitor.calls, 2);
 }
 
 TEST(EpisodeTest, ASimThatDiesEndsTheRunWithItsStatus) {

@@ -4,6 +4,7 @@
 
 #include <atomic>
 #include <chrono>
+#include <condition_variable>
 #include <memory>
 #include <mutex>
 #include <string>
@@ -90,23 +91,28 @@ class ScriptedMonitor : public MonitorLink {
   size_t calls_ = 0;
 };
 
-// Takes `delay` per verdict (an arbiter that hangs).
-class SlowMonitor : public MonitorLink {
+// An arbiter that hangs: every Judge blocks until the episode ends (EndEpisode releases it).
+class HangingMonitor : public MonitorLink {
  public:
-  explicit SlowMonitor(std::chrono::milliseconds delay) : delay_(delay) {}
   absl::StatusOr<MonitorVerdict> Judge(const MonitorQuery&) override {
-    std::this_thread::sleep_for(delay_);
-    ++answered;
-    MonitorVerdict v;
-    v.kind = MonitorVerdict::Kind::kContinue;
-    return v;
+    std::unique_lock<std::mutex> l(mu_);
+    ++calls;
+    cv_.wait(l, [this] { return released_; });
+    return absl::DeadlineExceededError("the arbiter did not answer");
+  }
+  void EndEpisode() override {
+    std::lock_guard<std::mutex> l(mu_);
+    released_ = true;
+    cv_.notify_all();
   }
   bool NeedsImages() const override { return false; }
-  std::string BackendName() const override { return "slow"; }
-  std::atomic<int> answered{0};
+  std::string BackendName() const override { return "hanging"; }
+  int calls = 0;
 
  private:
-  std::chrono::milliseconds delay_;
+  std::mutex mu_;
+  std::condition_variable cv_;
+  bool released_ = false;
 };
 
 class FailingPolicy : public PolicyLink {
