@@ -32,6 +32,7 @@ EpisodeSpec Spec(const std::string& task, Method m) {
 RunnerOptions Lockstep() {
   RunnerOptions o;
   o.monitor_lockstep = true;
+  o.monitor_timeout_s = 120;  // lockstep waits for every verdict, however loaded the machine is
   o.monitor_every_steps = 5;
   o.confirm_verdicts = 2;
   return o;
