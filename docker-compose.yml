@@ -3,7 +3,8 @@
 # environment variables), the orchestrator running the default evaluation, Prometheus and Grafana
 # (http://localhost:3000, the "flare farm" dashboard). More simulators: `docker compose up --scale sim=4`.
 # Settings by environment (or an .env file next to this one), each with its default:
-#   FLARE_EVAL_TASKS=coffee_d0  FLARE_EVAL_METHODS=retry,oracle  FLARE_EVAL_TRIALS=10
+#   FLARE_EVAL_TASKS=stack_d0   FLARE_EVAL_METHODS=base,retry  FLARE_EVAL_TRIALS=10
+#   (the shipped models/vla_lowdim has stack_d0's task adapters; oracle/flare also need reset adapters)
 #   FLARE_EVAL_ID=compose       FLARE_EVAL_HORIZON=0 (the task's)  FLARE_EVAL_CONCURRENCY=2
 #   FLARE_MODEL=/models/vla_lowdim (inside the container; ./models is mounted at /models)
 #   FLARE_ARBITER_BACKENDS=oracle  FLARE_ARBITER_DEFAULT=oracle  (e.g. oracle,openai + openai)
@@ -68,8 +69,8 @@ services:
     entrypoint: ["/usr/local/bin/flare-expand-replicas", "--sim", "sim:50051", "--",
                  "/usr/local/bin/flare-orchestrator"]
     command: ["--port=50054", "--metrics_port=9104", "--policy=policy:50052", "--arbiter=arbiter:50053",
-              "--out_dir=/results", "--eval_tasks=${FLARE_EVAL_TASKS:-coffee_d0}",
-              "--eval_methods=${FLARE_EVAL_METHODS:-retry,oracle}", "--eval_trials=${FLARE_EVAL_TRIALS:-10}",
+              "--out_dir=/results", "--eval_tasks=${FLARE_EVAL_TASKS:-stack_d0}",
+              "--eval_methods=${FLARE_EVAL_METHODS:-base,retry}", "--eval_trials=${FLARE_EVAL_TRIALS:-10}",
               "--eval_id=${FLARE_EVAL_ID:-compose}", "--eval_horizon=${FLARE_EVAL_HORIZON:-0}",
               "--eval_concurrency=${FLARE_EVAL_CONCURRENCY:-2}"]
     ports: ["127.0.0.1:50054:50054"]

@@ -79,7 +79,9 @@ def wait_for(pred, timeout_s, what):
 
 
 @pytest.fixture(scope="session")
-def tiny_model(bin_dir, tmp_path_factory):
+def tiny_model(bin_dir, compose, tmp_path_factory):
+    """A tiny model with the adapters the compose evaluation needs (named like the shipped model's:
+    <task> and <task>_noperturb) and coffee_d0's base/retry/reset adapters for the fault evaluation."""
     d = tmp_path_factory.mktemp("model")
     flare = os.path.join(bin_dir, "flare")
     data = str(d / "sample.hdf5")
@@ -87,7 +89,10 @@ def tiny_model(bin_dir, tmp_path_factory):
     model = d / "vla_tiny"
     run([flare, "train", "--data", data, "--out", str(model), "--steps", "10", "--batch", "16", "--hidden", "32",
          "--eval_every", "10"])
-    for a in (f"{TASK}_base", f"{TASK}_retry", f"{TASK}_reset_coffee_pod"):
+    tasks = flag_map(compose["services"]["orchestrator"]["command"])["eval_tasks"].split(",")
+    names = [f"{TASK}_base", f"{TASK}_retry", f"{TASK}_reset_coffee_pod"]
+    names += [n for t in tasks for n in (t, f"{t}_noperturb")]
+    for a in names:
         run([flare, "train", "--data", data, "--out", str(model / "adapters" / a), "--backbone", str(model),
              "--adapter", a, "--rank", "2", "--steps", "5", "--batch", "16"])
     return model

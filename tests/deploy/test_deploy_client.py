@@ -26,12 +26,12 @@ def test_results_are_plain_rows(evaluated_farm, client_module):
     r = rows[0]
     assert set(r) == {"evaluation_id", "task", "method", "trial", "seed", "outcome", "steps", "resets",
                       "wall_time_s", "video_path", "error_message"}
-    assert r["evaluation_id"] == evaluated_farm.eval_id and r["task"] == TASK
+    assert r["evaluation_id"] == evaluated_farm.eval_id and r["task"] == "stack_d0"
     json.dumps(rows)  # plain values only
-    only = evaluated_farm.client.results(evaluated_farm.eval_id, method="oracle")
-    assert only and {x["method"] for x in only} == {"oracle"}
+    only = evaluated_farm.client.results(evaluated_farm.eval_id, method="retry")
+    assert only and {x["method"] for x in only} == {"retry"}
     rates = evaluated_farm.client.success_rates(evaluated_farm.eval_id)
-    assert {(x.task, x.method) for x in rates} == {(TASK, m) for m in ("retry", "oracle")}
+    assert {(x.task, x.method) for x in rates} == {("stack_d0", m) for m in ("base", "retry")}
     assert all(x.episodes == 2 and 0 <= x.success_rate <= 1 for x in rates)
 
 
@@ -57,7 +57,8 @@ def test_an_episode_runs_step_by_step_with_frames_as_arrays(evaluated_farm):
 def test_adapters_are_listed_and_loaded(evaluated_farm, client_module, tiny_model):
     c = evaluated_farm.client
     ids = [a["adapter_id"] for a in c.list_adapters()]
-    assert ids == sorted([f"{TASK}_base", f"{TASK}_reset_coffee_pod", f"{TASK}_retry"])
+    assert ids == sorted([f"{TASK}_base", f"{TASK}_reset_coffee_pod", f"{TASK}_retry", "stack_d0",
+                          "stack_d0_noperturb"])
     a = c.load_adapter("coffee_d0_retry_copy", str(tiny_model / "adapters" / f"{TASK}_retry"))
     assert a["adapter_id"] == "coffee_d0_retry_copy" and a["rank"] == 2
     assert "coffee_d0_retry_copy" in [x["adapter_id"] for x in c.list_adapters()]

@@ -66,7 +66,8 @@ def test_compose_has_the_farm_with_health_checks_restarts_and_volumes(compose):
     assert {v.split(":")[1] for v in s["orchestrator"]["volumes"]} == {"/results", "/datasets"}
     for dep in ("sim", "policy", "arbiter"):
         assert s["orchestrator"]["depends_on"][dep]["condition"] == "service_healthy"
-    assert "--eval_tasks=coffee_d0" in s["orchestrator"]["command"]
+    assert "--eval_tasks=stack_d0" in s["orchestrator"]["command"]  # the shipped model's task adapters
+    assert "--eval_methods=base,retry" in s["orchestrator"]["command"]
     assert "--backends=oracle" in s["arbiter"]["command"]
     g = {v.split(":")[1] for v in s["grafana"]["volumes"]}
     assert {"/etc/grafana/provisioning", "/var/lib/grafana/dashboards"} <= g

@@ -204,7 +204,10 @@ class Farm:
 
     # ---- one episode, step by step (sim + policy) ----
     def episode(self, task, seed=0, adapter=None, camera="agentview_image", image_px=84):
-        """A context manager: one simulator session driven by the policy; see Episode.steps()."""
+        """A context manager: one simulator session driven by the policy; see Episode.steps().
+
+        adapter defaults to the task's retry adapter (<task>_retry or <task>), else its base one
+        (<task>_base or <task>_noperturb), else the bare backbone; camera=None renders no frames."""
         return Episode(self, task, seed, adapter, camera, image_px)
 
 
@@ -216,7 +219,9 @@ class Episode:
         self._sim, self._policy = farm._service("sim"), farm._service("policy")
         if adapter is None:
             ids = {a["adapter_id"] for a in farm.list_adapters()}
-            adapter = next((a for a in (f"{task}_retry", f"{task}_base", "base") if a in ids), "base")
+            # The retry-capable task adapter first, by either naming convention, then the base one.
+            order = (f"{task}_retry", task, f"{task}_base", f"{task}_noperturb")
+            adapter = next((a for a in order if a in ids), "base")
         self.adapter = adapter
         created = self._sim.call("CreateSession", sim_pb2.CreateSessionRequest(
             task_id=task, image_width_px=image_px, image_height_px=image_px, render_images=camera is not None))
