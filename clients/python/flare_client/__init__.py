@@ -115,16 +115,21 @@ def image_to_array(img):
 
 
 class _Service:
-    def __init__(self, address, name, stub_cls, timeout_s):
+    def __init__(self, address, name, stub_cls, timeout_s, token=None, root_certificates=None):
         if not address:
             raise ValueError(f"no address for {name}: pass {name}='host:port'")
         self.address, self.name, self.timeout_s = address, name, timeout_s
-        self.channel = grpc.insecure_channel(address, options=_CHANNEL_OPTIONS)
+        self.metadata = (("authorization", f"Bearer {token}"),) if token else None
+        if root_certificates is not None:
+            creds = grpc.ssl_channel_credentials(root_certificates=root_certificates or None)
+            self.channel = grpc.secure_channel(address, creds, options=_CHANNEL_OPTIONS)
+        else:
+            self.channel = grpc.insecure_channel(address, options=_CHANNEL_OPTIONS)
         self.stub = stub_cls(self.channel)
 
     def call(self, method, request, timeout_s=None):
         try:
-            return getattr(self.stub, method)(request, timeout=timeout_s or self.timeout_s)
+            return getattr(self.stub, method)(request, timeout=timeout_s or self.timeout_s, metadata=self.metadata)
         except grpc.RpcError as e:
             raise errors.from_rpc_error(f"{self.name}.{method} ({self.address})", e) from None
 
@@ -133,10 +138,16 @@ class Farm:
     """Clients of a farm's services. Each address is host:port; pass only those you use.
 
     timeout_s is the deadline of every unary call; eval_timeout_s bounds a whole run_evaluation stream.
+    token, when given, is sent as "authorization: Bearer <token>" on every call. tls=True uses TLS with
+    the system's roots, or the PEM bytes of root_certificates (tls_roots) when given; off by default.
+    (The services verify neither yet: see docs/deployment.md.)
     """
 
-    def __init__(self, orchestrator=None, sim=None, policy=None, timeout_s=30.0, eval_timeout_s=3600.0):
+    def __init__(self, orchestrator=None, sim=None, policy=None, timeout_s=30.0, eval_timeout_s=3600.0,
+                 token=None, tls=False, tls_roots=None):
         self.timeout_s, self.eval_timeout_s = timeout_s, eval_timeout_s
+        self._token = token
+        self._roots = (tls_roots or b"") if (tls or tls_roots) else None
         self._addr = {"orchestrator": orchestrator, "sim": sim, "policy": policy}
         self._svc = {}
 
@@ -144,7 +155,7 @@ class Farm:
         if name not in self._svc:
             stub = {"orchestrator": orchestrator_pb2_grpc.OrchestratorServiceStub,
                     "sim": sim_pb2_grpc.SimServiceStub, "policy": policy_pb2_grpc.PolicyServiceStub}[name]
-            self._svc[name] = _Service(self._addr[name], name, stub, self.timeout_s)
+            self._svc[name] = _Service(self._addr[name], name, stub, self.timeout_s, self._token, self._roots)
         return self._svc[name]
 
     def close(self):
@@ -172,7 +183,7 @@ class Farm:
             req.faults.add(step=f.step, kind=_FAULTS[f.kind], object=f.object, magnitude=f.magnitude_m)
         svc = self._service("orchestrator")
         try:
-            for p in svc.stub.RunEvaluation(req, timeout=self.eval_timeout_s):
+            for p in svc.stub.RunEvaluation(req, timeout=self.eval_timeout_s, metadata=svc.metadata):
                 yield Progress(p.evaluation_id, p.episodes_done, p.episodes_total, p.finished,
                                [_rate(r) for r in p.rates], _row(p.latest) if p.HasField("latest") else None)
         except grpc.RpcError as e:
@@ -259,7 +270,7 @@ class Episode:
                 if r is None:
                     return
                 yield r
-        return self._sim.stub.Step(gen(), timeout=self._farm.eval_timeout_s)
+        return self._sim.stub.Step(gen(), timeout=self._farm.eval_timeout_s, metadata=self._sim.metadata)
 
     def steps(self, max_steps=None) -> Iterator[Step]:
         """Resets the scene with the seed and yields a Step after every action until done or max_steps."""
