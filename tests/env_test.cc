@@ -3,6 +3,9 @@
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
+#include <future>
+#include <thread>
+
 #include <cmath>
 #include <limits>
 
@@ -134,6 +137,41 @@ TEST(EnvTest, PositiveXActionMovesTheEndEffectorAlongX) {
   EXPECT_GT(d.x(), 0.03);
   EXPECT_LT(d.x(), 0.25 + 1e-9);
   EXPECT_LT(std::hypot(d.y(), d.z()), 0.2 * d.x());
+}
+
+// flare-sim opens and closes rendering sessions on whichever gRPC thread serves the call: a
+// renderer destroyed on one thread must not break the next one made on it or on another thread.
+TEST(EnvTest, RenderersComeAndGoAcrossThreads) {
+  for (int round = 0; round < 3; ++round) {
+    auto a = MakeEnv("stack_d0");
+    ASSERT_TRUE(a->Render("agentview", 32, 32).ok());
+    auto b = MakeEnv("stack_d0");
+    ASSERT_TRUE(b->Render("agentview", 32, 32).ok());
+    a.reset();  // destroyed while b's context is the current one
+    ASSERT_TRUE(b->Render("agentview", 32, 32).ok());
+    std::thread t([&] {
+      auto c = MakeEnv("stack_d0");
+      EXPECT_TRUE(c->Render("agentview", 32, 32).ok());
+      EXPECT_TRUE(b->Render("agentview", 32, 32).ok());
+    });
+    t.join();
+    b.reset();
+  }
+  auto d = MakeEnv("stack_d0");
+  EXPECT_TRUE(d->Render("agentview", 32, 32).ok());
+  // Rendered on a worker thread, destroyed on this one; the worker then renders a new environment.
+  std::promise<void> rendered, destroyed;
+  std::thread worker([&] {
+    EXPECT_TRUE(d->Render("agentview", 32, 32).ok());
+    rendered.set_value();
+    destroyed.get_future().wait();
+    auto e = MakeEnv("stack_d0");
+    EXPECT_TRUE(e->Render("agentview", 32, 32).ok());
+  });
+  rendered.get_future().wait();
+  d.reset();
+  destroyed.set_value();
+  worker.join();
 }
 
 TEST(EnvTest, RendersBothCamerasAndRejectsBadCameraOrSize) {

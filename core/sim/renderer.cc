@@ -61,6 +61,7 @@ class GlContext {
     }
     return absl::OkStatus();
   }
+  void Release() { eglMakeCurrent(display_, EGL_NO_SURFACE, EGL_NO_SURFACE, EGL_NO_CONTEXT); }
   ~GlContext() {
     if (display_ != EGL_NO_DISPLAY) {
       eglMakeCurrent(display_, EGL_NO_SURFACE, EGL_NO_SURFACE, EGL_NO_CONTEXT);
@@ -90,6 +91,8 @@ class GlContext {
     }
     return absl::OkStatus();
   }
+  // Leaves no context current on the calling thread.
+  void Release() { OSMesaMakeCurrent(nullptr, nullptr, 0, 0, 0); }
   ~GlContext() {
     if (ctx_) OSMesaDestroyContext(ctx_);
   }
@@ -103,6 +106,7 @@ class GlContext {
 
 }  // namespace
 
+// One renderer's GL state. Between calls no context is current on any thread.
 struct Renderer::Impl {
   GlContext gl;
   mjvScene scene;
@@ -116,6 +120,7 @@ struct Renderer::Impl {
       (void)gl.MakeCurrent();
       mjr_freeContext(&context);
       mjv_freeScene(&scene);
+      gl.Release();
     }
   }
 };
@@ -140,6 +145,7 @@ absl::StatusOr<std::unique_ptr<Renderer>> Renderer::Create(const mjModel* m) {
     return absl::UnavailableError(
         absl::StrCat("MuJoCo: offscreen framebuffer is not available in this ", GlContext::Name(), " context"));
   }
+  impl->gl.Release();
   return std::unique_ptr<Renderer>(new Renderer(std::move(impl)));
 }
 
@@ -152,6 +158,12 @@ absl::StatusOr<Image> Renderer::Render(const mjModel* m, mjData* d, int camera_i
                                                    max_width_px(), " x ", max_height_px()));
   }
   if (absl::Status s = impl_->gl.MakeCurrent(); !s.ok()) return s;
+  // A context left current on this thread would dangle once its renderer is destroyed elsewhere
+  // (flare-sim closes sessions on any gRPC thread), and the thread's next MakeCurrent would touch it.
+  struct ReleaseOnExit {
+    GlContext& gl;
+    ~ReleaseOnExit() { gl.Release(); }
+  } release{impl_->gl};
   mjr_setBuffer(mjFB_OFFSCREEN, &impl_->context);
   impl_->camera.type = mjCAMERA_FIXED;
   impl_->camera.fixedcamid = camera_id;
