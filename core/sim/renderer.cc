@@ -24,22 +24,27 @@ namespace {
 class GlContext {
  public:
   absl::Status Create() {
-    auto query_devices = reinterpret_cast<PFNEGLQUERYDEVICESEXTPROC>(eglGetProcAddress("eglQueryDevicesEXT"));
-    auto get_platform_display =
-        reinterpret_cast<PFNEGLGETPLATFORMDISPLAYEXTPROC>(eglGetProcAddress("eglGetPlatformDisplayEXT"));
-    if (query_devices != nullptr && get_platform_display != nullptr) {
-      EGLDeviceEXT devices[8];
-      EGLint count = 0;
-      if (query_devices(8, devices, &count) && count > 0) {
-        display_ = get_platform_display(EGL_PLATFORM_DEVICE_EXT, devices[0], nullptr);
+    // One display per process, initialised once and never terminated: eglTerminate is not
+    // reference-counted, so one renderer terminating it would break every other one.
+    static const EGLDisplay shared_display = [] {
+      EGLDisplay d = EGL_NO_DISPLAY;
+      auto query_devices = reinterpret_cast<PFNEGLQUERYDEVICESEXTPROC>(eglGetProcAddress("eglQueryDevicesEXT"));
+      auto get_platform_display =
+          reinterpret_cast<PFNEGLGETPLATFORMDISPLAYEXTPROC>(eglGetProcAddress("eglGetPlatformDisplayEXT"));
+      if (query_devices != nullptr && get_platform_display != nullptr) {
+        EGLDeviceEXT devices[8];
+        EGLint count = 0;
+        if (query_devices(8, devices, &count) && count > 0) {
+          d = get_platform_display(EGL_PLATFORM_DEVICE_EXT, devices[0], nullptr);
+        }
       }
-    }
-    if (display_ == EGL_NO_DISPLAY) display_ = eglGetDisplay(EGL_DEFAULT_DISPLAY);
-    if (display_ == EGL_NO_DISPLAY) return absl::UnavailableError("EGL: no display or device");
-    EGLint major = 0, minor = 0;
-    if (!eglInitialize(display_, &major, &minor)) {
-      return absl::UnavailableError(absl::StrCat("EGL: eglInitialize failed (error 0x", absl::Hex(eglGetError()), ")"));
-    }
+      if (d == EGL_NO_DISPLAY) d = eglGetDisplay(EGL_DEFAULT_DISPLAY);
+      EGLint major = 0, minor = 0;
+      if (d != EGL_NO_DISPLAY && !eglInitialize(d, &major, &minor)) d = EGL_NO_DISPLAY;
+      return d;
+    }();
+    display_ = shared_display;
+    if (display_ == EGL_NO_DISPLAY) return absl::UnavailableError("EGL: no display or device could be initialised");
     const EGLint config_attribs[] = {EGL_RED_SIZE,   8, EGL_GREEN_SIZE,      8, EGL_BLUE_SIZE, 8,
                                      EGL_ALPHA_SIZE, 8, EGL_DEPTH_SIZE,      24, EGL_STENCIL_SIZE, 8,
                                      EGL_SURFACE_TYPE, EGL_PBUFFER_BIT, EGL_RENDERABLE_TYPE, EGL_OPENGL_BIT, EGL_NONE};
@@ -63,11 +68,7 @@ class GlContext {
   }
   void Release() { eglMakeCurrent(display_, EGL_NO_SURFACE, EGL_NO_SURFACE, EGL_NO_CONTEXT); }
   ~GlContext() {
-    if (display_ != EGL_NO_DISPLAY) {
-      eglMakeCurrent(display_, EGL_NO_SURFACE, EGL_NO_SURFACE, EGL_NO_CONTEXT);
-      if (context_ != EGL_NO_CONTEXT) eglDestroyContext(display_, context_);
-      eglTerminate(display_);
-    }
+    if (display_ != EGL_NO_DISPLAY && context_ != EGL_NO_CONTEXT) eglDestroyContext(display_, context_);
   }
   static const char* Name() { return "EGL"; }
 
