@@ -2,6 +2,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "core/orchestrator/report.h"
+#include "core/sim/task_spec.h"
 #include "services/common/status_map.h"
 
 namespace flare::orch {
@@ -106,6 +107,7 @@ absl::StatusOr<EvalSpec> OrchestratorServiceImpl::SpecFromRequest(const v1::RunE
   if (spec.methods.empty()) return absl::InvalidArgumentError("no methods to evaluate");
   if (spec.trials < 1) return absl::InvalidArgumentError(absl::StrCat("trials_per_task must be >= 1, got ", spec.trials));
   for (const std::string& t : spec.task_ids) {
+    if (absl::StatusOr<sim::TaskSpec> ts = sim::LoadTaskSpec(config_dir_, t); !ts.ok()) return ts.status();
     for (Method m : spec.methods) {
       absl::StatusOr<MethodAdapters> a = AdaptersFor(t, m, setup_.adapter_ids);
       if (!a.ok()) return a.status();

@@ -74,9 +74,9 @@ def test_errors_are_typed_and_carry_the_server_message(evaluated_farm, client_mo
     assert "no-such-evaluation" in e.value.details and e.value.method.startswith("orchestrator.GetResults")
     with pytest.raises(fc.errors.InvalidArgument):
         list(c.run_evaluation("bad", tasks=[TASK], methods=["retry"], trials=0))
-    with pytest.raises(fc.errors.InvalidArgument) as e:  # the orchestrator checks the adapters first
+    with pytest.raises(fc.errors.NotFound) as e:
         list(c.run_evaluation("bad2", tasks=["no_such_task"], methods=["retry"], trials=1))
-    assert "needs adapter 'no_such_task_retry'" in e.value.details
+    assert "unknown task 'no_such_task'" in e.value.details
     with pytest.raises(ValueError, match="unknown method 'magic'"):
         list(c.run_evaluation("bad3", tasks=[TASK], methods=["magic"], trials=1))
     dead = fc.Farm(orchestrator=f"127.0.0.1:{free_port()}", timeout_s=2)

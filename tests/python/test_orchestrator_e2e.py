@@ -187,6 +187,11 @@ def test_the_orchestrator_binary_runs_an_evaluation_over_its_rpc(farm, tmp_path)
                                                                           trials_per_task=1), timeout=30))
         assert e.value.code() == grpc.StatusCode.INVALID_ARGUMENT
         with pytest.raises(grpc.RpcError) as e:
+            list(stub.RunEvaluation(orchestrator_pb2.RunEvaluationRequest(
+                evaluation_id="bad", task_ids=["no_such_task"], methods=[orchestrator_pb2.METHOD_RETRY],
+                trials_per_task=1), timeout=30))
+        assert e.value.code() == grpc.StatusCode.NOT_FOUND
+        with pytest.raises(grpc.RpcError) as e:
             stub.GetResults(orchestrator_pb2.GetResultsRequest(evaluation_id="never"), timeout=30)
         assert e.value.code() == grpc.StatusCode.NOT_FOUND
         body = urllib.request.urlopen(f"http://127.0.0.1:{metrics_port}/metrics", timeout=10).read().decode()
