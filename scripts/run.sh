@@ -3,7 +3,7 @@
 # models. Builds what is missing, starts flare-sim (two replicas), flare-policy (models/vla_lowdim)
 # and flare-arbiter (the oracle) on loopback, runs `flare eval` over gRPC and prints the results
 # table and where the report, plots and videos are. Environment knobs:
-#   FLARE_TASKS (default stack_d0,coffee_d0), FLARE_TRIALS (default 10), FLARE_METHODS (default:
+#   FLARE_TASKS (default stack_d0), FLARE_TRIALS (default 10), FLARE_METHODS (default:
 #   base,retry, plus oracle where reset adapters are shipped), FLARE_MODEL (default models/vla_lowdim).
 # Results accumulate in out/eval/results.sqlite; a rerun with the same model resumes (nothing is
 # counted twice). The scripted-expert demo recorder of the foundation is `build/bin/flare demos --all`.
@@ -12,7 +12,7 @@ cd "$(dirname "$0")/.."
 bash scripts/build.sh
 BIN=build/bin
 MODEL=${FLARE_MODEL:-models/vla_lowdim}
-TASKS=${FLARE_TASKS:-stack_d0,coffee_d0}
+TASKS=${FLARE_TASKS:-stack_d0}
 TRIALS=${FLARE_TRIALS:-10}
 if [[ -z "${FLARE_METHODS:-}" ]]; then
   METHODS=base,retry
