@@ -8,6 +8,7 @@
 #include <thread>
 
 #include "absl/strings/str_cat.h"
+#include "core/common/clock.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
 #include "cli/cli.h"
@@ -21,9 +22,7 @@
 namespace flare::cli {
 namespace {
 
-double NowS() {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
-}
+using ::flare::NowS;
 
 // robomimic-style environment names, e.g. "Coffee_D0".
 std::string EnvName(const std::string& task_id) {

@@ -1,4 +1,5 @@
 #include "core/augment/generator.h"
+#include "core/common/clock.h"
 
 #include <algorithm>
 #include <chrono>
@@ -21,9 +22,7 @@ namespace {
 
 constexpr double kDegToRad = M_PI / 180.0;
 
-double NowS() {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
-}
+using ::flare::NowS;
 
 uint64_t SplitMix64(uint64_t x) {
   x += 0x9E3779B97F4A7C15ULL;

@@ -1,4 +1,5 @@
 #include "core/orchestrator/episode.h"
+#include "core/common/clock.h"
 
 #include <chrono>
 #include <condition_variable>
@@ -47,9 +48,7 @@ const char* VerdictKindName(MonitorVerdict::Kind k) {
 
 namespace {
 
-double NowS() {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
-}
+using ::flare::NowS;
 
 // Runs MonitorLink::Judge on its own thread. Submit replaces a query still waiting (the newest
 // frame wins); results carry the epoch of their query so verdicts from before an adapter swap can be

@@ -1,4 +1,5 @@
 #include "core/orchestrator/eval_farm.h"
+#include "core/common/clock.h"
 
 #include <atomic>
 #include <chrono>
@@ -26,9 +27,7 @@ uint64_t SplitMix64(uint64_t x) {
   return x ^ (x >> 31);
 }
 
-double NowS() {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
-}
+using ::flare::NowS;
 
 std::string EventsJson(const std::vector<FsmEvent>& events) {
   json a = json::array();

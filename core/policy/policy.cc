@@ -1,4 +1,5 @@
 #include "core/policy/policy.h"
+#include "core/common/clock.h"
 
 #include <algorithm>
 #include <chrono>
@@ -18,9 +19,7 @@ using internal::AdapterRows;
 using internal::TorchAdapter;
 using internal::VlaNet;
 
-double NowS() {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
-}
+using ::flare::NowS;
 
 struct Entry {
   TorchAdapter adapter;

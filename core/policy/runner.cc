@@ -1,4 +1,5 @@
 #include "core/policy/runner.h"
+#include "core/common/clock.h"
 
 #include <algorithm>
 #include <atomic>
@@ -14,9 +15,7 @@
 
 namespace flare::policy {
 namespace {
-double NowS() {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
-}
+using ::flare::NowS;
 }  // namespace
 
 PolicyRunner::PolicyRunner(Policy* policy, std::string adapter_id, std::string instruction, int exec_steps)

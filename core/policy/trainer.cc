@@ -1,4 +1,5 @@
 #include "core/policy/trainer.h"
+#include "core/common/clock.h"
 
 #include <algorithm>
 #include <chrono>
@@ -24,9 +25,7 @@ using internal::AdapterRows;
 using internal::TorchAdapter;
 using internal::VlaNet;
 
-double NowS() {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
-}
+using ::flare::NowS;
 
 // Every step of every demo, flattened; samples are the steps that are training targets.
 struct Split {

@@ -1,4 +1,5 @@
 #include "services/arbiter/arbiter_service.h"
+#include "core/common/clock.h"
 
 #include <chrono>
 #include <cmath>
@@ -16,7 +17,7 @@
 namespace flare::services {
 namespace {
 
-double NowS() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
+using ::flare::NowS;
 
 std::string Outcome(const absl::Status& status) {
   return status.ok() ? "ok" : absl::AsciiStrToLower(absl::StatusCodeToString(status.code()));

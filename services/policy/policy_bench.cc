@@ -14,6 +14,7 @@
 #include <thread>
 
 #include "absl/flags/flag.h"
+#include "core/common/clock.h"
 #include "absl/flags/parse.h"
 #include "core/common/stats.h"
 #include "core/policy/batcher.h"
@@ -32,9 +33,7 @@ namespace {
 using flare::policy::InferRequest;
 using flare::policy::Policy;
 
-double NowS() {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
-}
+using ::flare::NowS;
 
 InferRequest SampleRequest(const std::string& adapter, int i) {
   InferRequest r;

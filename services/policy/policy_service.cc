@@ -1,4 +1,5 @@
 #include "services/policy/policy_service.h"
+#include "core/common/clock.h"
 
 #include <chrono>
 
@@ -8,9 +9,7 @@
 namespace flare::services {
 namespace {
 
-double NowS() {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
-}
+using ::flare::NowS;
 
 void InfoToProto(const policy::AdapterInfo& info, v1::AdapterInfo* p) {
   p->set_adapter_id(info.adapter_id);
