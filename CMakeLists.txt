@@ -95,7 +95,7 @@ target_link_libraries(flare_sim_service PUBLIC flare_sim flare_proto flare_metri
   absl::synchronization absl::random_random absl::str_format absl::cleanup)
 
 add_executable(flare-sim services/sim/main.cc)
-target_link_libraries(flare-sim PRIVATE flare_sim_service absl::flags absl::flags_parse)
+target_link_libraries(flare-sim PRIVATE flare_sim_service flare_server_flags absl::flags absl::flags_parse)
 
 enable_testing()
 include(GoogleTest)
@@ -108,7 +108,7 @@ endfunction()
 # ---- later subsystems: one cmake/<name>.cmake each, which may append to FLARE_CLI_SOURCES/LIBS --
 set(FLARE_CLI_SOURCES cli/main.cc cli/demos.cc cli/bench.cc cli/bench_grpc.cc)
 set(FLARE_CLI_LIBS flare_sim flare_data flare_sim_service)
-foreach(m augment policy arbiter orchestrator deploy)
+foreach(m security augment policy arbiter orchestrator deploy)
   if(EXISTS ${CMAKE_SOURCE_DIR}/cmake/${m}.cmake)
     include(${CMAKE_SOURCE_DIR}/cmake/${m}.cmake)
   endif()

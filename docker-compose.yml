@@ -9,6 +9,8 @@
 #   FLARE_MODEL=/models/vla_lowdim (inside the container; ./models is mounted at /models)
 #   FLARE_ARBITER_BACKENDS=oracle  FLARE_ARBITER_DEFAULT=oracle  (e.g. oracle,openai + openai)
 #   OPENAI_BASE_URL, OPENAI_MODEL, OPENAI_API_KEY, GEMINI_MODEL, GEMINI_API_KEY
+# Plaintext and no bearer token: one machine, the orchestrator published on 127.0.0.1 only (TLS and
+# the token are on in deploy/k8s; docs/deployment.md, Security, says how to add them here).
 # See docs/deployment.md.
 x-build: &build
   context: .

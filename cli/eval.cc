@@ -59,7 +59,8 @@ int RunEval(const std::vector<std::string>& argv) {
   auto args = ParseArgs(argv,
                         {"tasks", "methods", "trials", "sim", "policy", "arbiter", "arbiter-backend", "models", "out",
                          "id", "concurrency", "seed", "videos", "fault", "replan", "monitor-every", "confirm",
-                         "reset-budget", "max-resets", "config_dir", "horizon"},
+                         "reset-budget", "max-resets", "config_dir", "horizon", "tls_ca", "tls_cert", "tls_key",
+                         "tls_server_name", "auth_token_file"},
                         {"lockstep"});
   if (!args.ok()) return Fail(args.status());
   orch::EvalSpec spec;
@@ -112,6 +113,17 @@ int RunEval(const std::vector<std::string>& argv) {
   fo.arbiter_backend = args->Get("arbiter-backend");
   fo.model_dir = args->Get("models");
   fo.config_dir = args->Get("config_dir", sim::DefaultTaskConfigDir());
+  // Secured services: TLS with --tls_ca (and a client certificate for mTLS), the bearer token from
+  // --auth_token_file or $FLARE_AUTH_TOKEN (services/common/security.h).
+  services::ClientSecurityFiles security_files;
+  security_files.tls_ca_file = args->Get("tls_ca");
+  security_files.tls_cert_file = args->Get("tls_cert");
+  security_files.tls_key_file = args->Get("tls_key");
+  security_files.tls_server_name = args->Get("tls_server_name");
+  security_files.auth_token_file = args->Get("auth_token_file");
+  absl::StatusOr<services::ClientSecurity> security = services::LoadClientSecurity(security_files);
+  if (!security.ok()) return Fail(security.status());
+  fo.security = *std::move(security);
   if (spec.trials < 1) return Fail(absl::InvalidArgumentError(absl::StrCat("--trials must be >= 1, got ", spec.trials)));
   for (orch::Method m : spec.methods) {
     if (orch::MethodUsesMonitor(m) && m != orch::Method::kOracle && fo.arbiter_address.empty()) {
@@ -203,7 +215,8 @@ int RunEval(const std::vector<std::string>& argv) {
 
 const CommandRegistrar kReg("eval",
                             "eval --tasks T1,T2 --methods base,retry,flare,reset_only,oracle --trials N [--sim H:P,...] "
-                            "[--policy H:P] [--arbiter H:P] [--out DIR] [--id ID]  closed-loop evaluation",
+                            "[--policy H:P] [--arbiter H:P] [--out DIR] [--id ID] [--tls_ca PEM [--tls_server_name N] "
+                            "[--tls_cert PEM --tls_key PEM]] [--auth_token_file F]  closed-loop evaluation",
                             &RunEval);
 
 }  // namespace

@@ -28,7 +28,7 @@ add_library(flare_arbiter_service STATIC services/arbiter/arbiter_service.cc ser
 target_link_libraries(flare_arbiter_service PUBLIC flare_arbiter flare_proto flare_metrics gRPC::grpc++_reflection)
 
 add_executable(flare-arbiter services/arbiter/main.cc)
-target_link_libraries(flare-arbiter PRIVATE flare_arbiter_service absl::flags absl::flags_parse)
+target_link_libraries(flare-arbiter PRIVATE flare_arbiter_service flare_server_flags absl::flags absl::flags_parse)
 
 flare_test(arbiter_service_test flare_arbiter_service PkgConfig::HTTPLIB)
 

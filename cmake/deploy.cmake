@@ -1,7 +1,7 @@
 # Issue 8: deployment (docker compose, Prometheus, Grafana, Kubernetes) and the Python client.
-# flare-health: the images' gRPC health probe (links gRPC only).
+# flare-health: the images' gRPC health probe (links gRPC and flare_security only).
 add_executable(flare-health deploy/health/flare_health.cc)
-target_link_libraries(flare-health PRIVATE gRPC::grpc++)
+target_link_libraries(flare-health PRIVATE flare_security)
 
 # Python stubs for clients/python (flare_client), generated from proto/ at build time, never committed.
 set(FLARE_PY_GEN ${CMAKE_BINARY_DIR}/python_gen)

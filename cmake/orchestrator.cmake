@@ -22,10 +22,10 @@ target_link_libraries(flare_orchestrator_local PUBLIC flare_orchestrator flare_p
 
 add_library(flare_orchestrator_grpc STATIC services/orchestrator/grpc_links.cc services/orchestrator/farm_setup.cc
   services/orchestrator/orch_metrics.cc services/orchestrator/orchestrator_service.cc services/common/status_map.cc)
-target_link_libraries(flare_orchestrator_grpc PUBLIC flare_orchestrator_local flare_proto flare_metrics gRPC::grpc++)
+target_link_libraries(flare_orchestrator_grpc PUBLIC flare_orchestrator_local flare_proto flare_metrics flare_security gRPC::grpc++)
 
 add_executable(flare-orchestrator services/orchestrator/main.cc)
-target_link_libraries(flare-orchestrator PRIVATE flare_orchestrator_grpc gRPC::grpc++_reflection absl::flags
+target_link_libraries(flare-orchestrator PRIVATE flare_orchestrator_grpc flare_server_flags absl::flags
   absl::flags_parse)
 
 list(APPEND FLARE_CLI_SOURCES cli/eval.cc)

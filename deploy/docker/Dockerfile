@@ -18,7 +18,7 @@ RUN apt-get update -qq && apt-get install -y -qq --no-install-recommends \
       libabsl20220623 libgrpc++1.51 libgrpc29 libprotobuf32 libmujoco2.2.2 libosmesa6 libglapi-mesa \
       libhdf5-103-1 libopencv-core406 libopencv-imgproc406 libopencv-imgcodecs406 libopencv-videoio406 \
       libprometheus-cpp-core1.0 libprometheus-cpp-pull1.0 libtorch1.13 libsqlite3-0 libcurl4 libjpeg62-turbo \
-      libgomp1 ca-certificates \
+      libgomp1 libssl3 ca-certificates \
     && rm -rf /var/lib/apt/lists/*
 COPY --from=build /src/build/bin/flare-health /usr/local/bin/
 COPY --from=build /src/configs /opt/flare/configs

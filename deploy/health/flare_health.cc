@@ -1,7 +1,10 @@
 // flare-health: asks a service's standard gRPC health service (grpc.health.v1.Health/Check) whether
 // it is serving. The container health checks of docker-compose.yml and deploy/k8s run it; it links
-// gRPC alone, so a probe every few seconds costs milliseconds.
+// gRPC (and services/common/security.cc for TLS) alone, so a probe every few seconds costs milliseconds.
 //   flare-health --addr HOST:PORT [--service NAME] [--timeout_s 5]
+//                [--tls_ca PEM [--tls_server_name NAME] [--tls_cert PEM --tls_key PEM]]
+// With --tls_ca it speaks TLS to a service started with --tls_cert (and presents a client certificate
+// to one with --tls_client_ca). The health service needs no bearer token.
 // Exit 0: SERVING; 1: not serving or unreachable; 2: bad usage.
 #include <grpcpp/generic/generic_stub.h>
 #include <grpcpp/grpcpp.h>
@@ -12,6 +15,8 @@
 #include <map>
 #include <string>
 #include <vector>
+
+#include "services/common/security.h"
 
 namespace {
 
@@ -61,7 +66,8 @@ const char* StatusName(int s) {
 }
 
 int Usage(const std::string& message) {
-  std::fprintf(stderr, "flare-health: %s\nusage: flare-health --addr HOST:PORT [--service NAME] [--timeout_s 5]\n",
+  std::fprintf(stderr, "flare-health: %s\nusage: flare-health --addr HOST:PORT [--service NAME] [--timeout_s 5] "
+               "[--tls_ca PEM [--tls_server_name NAME] [--tls_cert PEM --tls_key PEM]]\n",
                message.c_str());
   return 2;
 }
@@ -74,7 +80,10 @@ int main(int argc, char** argv) {
     const std::string a = argv[i];
     const size_t eq = a.find('=');
     std::string key = a.substr(0, eq), value;
-    if (key != "--addr" && key != "--service" && key != "--timeout_s") return Usage("unknown argument '" + a + "'");
+    if (key != "--addr" && key != "--service" && key != "--timeout_s" && key != "--tls_ca" && key != "--tls_cert" &&
+        key != "--tls_key" && key != "--tls_server_name") {
+      return Usage("unknown argument '" + a + "'");
+    }
     if (eq != std::string::npos) {
       value = a.substr(eq + 1);
     } else if (i + 1 < argc) {
@@ -92,7 +101,14 @@ int main(int argc, char** argv) {
     return Usage("--timeout_s must be a number in (0, 3600]");
   }
   const double* timeout_s = &timeout;
-  auto channel = grpc::CreateChannel(addr, grpc::InsecureChannelCredentials());
+  flare::services::ClientSecurityFiles files;
+  files.tls_ca_file = args["tls_ca"];
+  files.tls_cert_file = args["tls_cert"];
+  files.tls_key_file = args["tls_key"];
+  files.tls_server_name = args["tls_server_name"];
+  absl::StatusOr<flare::services::ClientSecurity> security = flare::services::LoadClientSecurity(files);
+  if (!security.ok()) return Usage(std::string(security.status().message()));
+  auto channel = flare::services::MakeChannel(addr, *security, 1 << 20);
   grpc::GenericStub stub(channel);
   grpc::ClientContext ctx;
   ctx.set_deadline(std::chrono::system_clock::now() +
@@ -113,8 +129,8 @@ int main(int argc, char** argv) {
     return 1;
   }
   if (status.error_code() == grpc::StatusCode::DEADLINE_EXCEEDED) {
-    std::fprintf(stderr, "flare-health: %s: no answer within %g s (unreachable, or still starting)\n", addr.c_str(),
-                 *timeout_s);
+    std::fprintf(stderr, "flare-health: %s: no answer within %g s (unreachable, still starting%s)\n", addr.c_str(),
+                 *timeout_s, security->tls ? ", or the TLS handshake fails" : "");
     return 1;
   }
   if (!status.ok()) {

@@ -19,7 +19,9 @@ spec:
       containers:
         - name: arbiter
           image: flare/arbiter
-          args: ["--port=50053", "--metrics_port=9103", "--backends=oracle", "--default_backend=oracle"]
+          args: ["--port=50053", "--metrics_port=9103", "--backends=oracle", "--default_backend=oracle",
+                 "--tls_cert=/etc/flare/tls/tls.crt", "--tls_key=/etc/flare/tls/tls.key",
+                 "--auth_token_file=/etc/flare/auth/token"]
           ports:
             - {name: grpc, containerPort: 50053}
             - {name: metrics, containerPort: 9103}
@@ -28,9 +30,19 @@ spec:
           resources:
             requests: {cpu: 500m, memory: 512Mi}
             limits: {cpu: "2", memory: 2Gi}
+          volumeMounts:
+            - {name: tls, mountPath: /etc/flare/tls, readOnly: true}
+            - {name: auth, mountPath: /etc/flare/auth, readOnly: true}
           readinessProbe:
-            exec: {command: ["/usr/local/bin/flare-health", "--addr", "127.0.0.1:50053"]}
+            exec:
+              command: ["/usr/local/bin/flare-health", "--addr", "127.0.0.1:50053",
+                        "--tls_ca", "/etc/flare/tls/ca.crt", "--tls_server_name", "flare"]
             periodSeconds: 10
+      volumes:
+        - name: tls
+          secret: {secretName: flare-tls}
+        - name: auth
+          secret: {secretName: flare-auth}
 ---
 apiVersion: v1
 kind: Service

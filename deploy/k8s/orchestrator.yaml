@@ -22,7 +22,9 @@ spec:
           command: ["/usr/local/bin/flare-expand-replicas", "--sim", "sim:50051", "--",
                     "/usr/local/bin/flare-orchestrator"]
           args: ["--port=50054", "--metrics_port=9104", "--policy=policy:50052", "--arbiter=arbiter:50053",
-                 "--out_dir=/results"]
+                 "--out_dir=/results", "--tls_cert=/etc/flare/tls/tls.crt", "--tls_key=/etc/flare/tls/tls.key",
+                 "--auth_token_file=/etc/flare/auth/token",
+                 "--tls_ca=/etc/flare/tls/ca.crt", "--tls_server_name=flare"]
           ports:
             - {name: grpc, containerPort: 50054}
             - {name: metrics, containerPort: 9104}
@@ -30,11 +32,19 @@ spec:
             requests: {cpu: "1", memory: 1Gi}
             limits: {cpu: "2", memory: 4Gi}
           volumeMounts:
+            - {name: tls, mountPath: /etc/flare/tls, readOnly: true}
+            - {name: auth, mountPath: /etc/flare/auth, readOnly: true}
             - {name: results, mountPath: /results}
           readinessProbe:
-            exec: {command: ["/usr/local/bin/flare-health", "--addr", "127.0.0.1:50054"]}
+            exec:
+              command: ["/usr/local/bin/flare-health", "--addr", "127.0.0.1:50054",
+                        "--tls_ca", "/etc/flare/tls/ca.crt", "--tls_server_name", "flare"]
             periodSeconds: 10
       volumes:
+        - name: tls
+          secret: {secretName: flare-tls}
+        - name: auth
+          secret: {secretName: flare-auth}
         - name: results
           persistentVolumeClaim: {claimName: flare-results}
 ---

@@ -19,20 +19,34 @@ spec:
       containers:
         - name: sim
           image: flare/sim
-          args: ["--port=50051", "--metrics_port=9101", "--max_sessions=16"]
+          args: ["--port=50051", "--metrics_port=9101", "--max_sessions=16",
+                 "--tls_cert=/etc/flare/tls/tls.crt", "--tls_key=/etc/flare/tls/tls.key",
+                 "--auth_token_file=/etc/flare/auth/token"]
           ports:
             - {name: grpc, containerPort: 50051}
             - {name: metrics, containerPort: 9101}
           resources:
             requests: {cpu: "1", memory: 1Gi}
             limits: {cpu: "2", memory: 2Gi}
+          volumeMounts:
+            - {name: tls, mountPath: /etc/flare/tls, readOnly: true}
+            - {name: auth, mountPath: /etc/flare/auth, readOnly: true}
           readinessProbe:
-            exec: {command: ["/usr/local/bin/flare-health", "--addr", "127.0.0.1:50051"]}
+            exec:
+              command: ["/usr/local/bin/flare-health", "--addr", "127.0.0.1:50051",
+                        "--tls_ca", "/etc/flare/tls/ca.crt", "--tls_server_name", "flare"]
             periodSeconds: 10
           livenessProbe:
-            exec: {command: ["/usr/local/bin/flare-health", "--addr", "127.0.0.1:50051"]}
+            exec:
+              command: ["/usr/local/bin/flare-health", "--addr", "127.0.0.1:50051",
+                        "--tls_ca", "/etc/flare/tls/ca.crt", "--tls_server_name", "flare"]
             initialDelaySeconds: 20
             periodSeconds: 20
+      volumes:
+        - name: tls
+          secret: {secretName: flare-tls}
+        - name: auth
+          secret: {secretName: flare-auth}
 ---
 apiVersion: v1
 kind: Service

@@ -1,19 +1,13 @@
 // flare-arbiter: serves ArbiterService (proto/flare/v1/arbiter.proto), the standard gRPC health
 // service and server reflection, and Prometheus metrics at http://<host>:<metrics_port>/metrics.
+// Optionally over TLS and with a bearer token (services/common/server_flags.h).
 // API keys are read from the environment variables named by --openai_api_key_env and
 // --gemini_api_key_env; they are never logged. SIGTERM or SIGINT shuts it down gracefully.
-#include <grpcpp/ext/proto_server_reflection_plugin.h>
-#include <grpcpp/grpcpp.h>
-#include <grpcpp/health_check_service_interface.h>
-#include <pthread.h>
-
-#include <chrono>
-#include <csignal>
-#include <cstring>
 #include <iostream>
-#include <limits>
+#include <map>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include "absl/flags/flag.h"
 #include "absl/flags/parse.h"
@@ -23,10 +17,10 @@
 #include "core/arbiter/backends.h"
 #include "services/arbiter/arbiter_service.h"
 #include "services/common/metrics.h"
+#include "services/common/server_flags.h"
 
-ABSL_FLAG(std::string, host, "0.0.0.0", "Address to bind the gRPC and metrics ports to.");
-ABSL_FLAG(int, port, 50053, "gRPC port.");
-ABSL_FLAG(int, metrics_port, 9103, "Prometheus metrics port (serves /metrics).");
+// Offline analysis requests carry whole episodes of frames.
+FLARE_SERVER_FLAGS(/*port=*/50053, /*metrics_port=*/9103, /*max_message_bytes=*/int64_t{64} << 20);
 ABSL_FLAG(std::string, config_dir, "", "Task config directory; empty: $FLARE_CONFIG_DIR, else configs/tasks.");
 ABSL_FLAG(std::string, prompt_dir, "", "Prompt config directory; empty: $FLARE_PROMPT_DIR, else configs/prompts.");
 ABSL_FLAG(std::string, backends, "oracle", "Comma-separated backends to serve: oracle, openai, gemini, replay.");
@@ -48,8 +42,6 @@ ABSL_FLAG(int, monitor_max_frames, 4, "Most frames sent per monitor verdict.");
 ABSL_FLAG(int, jpeg_quality, 85, "JPEG quality of the frames sent (1-100).");
 ABSL_FLAG(std::string, cameras, "agentview_image", "Comma-separated camera images sent per frame.");
 ABSL_FLAG(double, monitor_period_s, 0.5, "Default monitor period in simulated seconds.");
-ABSL_FLAG(int64_t, max_message_bytes, int64_t{64} << 20, "Largest request message accepted, in bytes.");
-ABSL_FLAG(double, shutdown_grace_s, 5.0, "On SIGTERM/SIGINT, seconds in-flight calls get before cancellation.");
 
 namespace {
 
@@ -58,29 +50,15 @@ int Fail(const std::string& message) {
   return 1;
 }
 
-bool ValidPort(int port) { return port >= 0 && port <= 65535; }
-
 }  // namespace
 
 int main(int argc, char** argv) {
   absl::SetProgramUsageMessage("flare-arbiter: failure analysis and online monitoring with pluggable backends.");
   absl::ParseCommandLine(argc, argv);
-  const std::string host = absl::GetFlag(FLAGS_host);
-  const int port = absl::GetFlag(FLAGS_port), metrics_port = absl::GetFlag(FLAGS_metrics_port);
-  const int64_t max_message_bytes = absl::GetFlag(FLAGS_max_message_bytes);
-  const double shutdown_grace_s = absl::GetFlag(FLAGS_shutdown_grace_s);
-  if (!ValidPort(port)) return Fail(absl::StrCat("--port=", port, " is not a TCP port"));
-  if (!ValidPort(metrics_port)) return Fail(absl::StrCat("--metrics_port=", metrics_port, " is not a TCP port"));
-  if (max_message_bytes < 1 || max_message_bytes > std::numeric_limits<int>::max()) {
-    return Fail(absl::StrCat("--max_message_bytes=", max_message_bytes, " is outside [1, ", std::numeric_limits<int>::max(), "]"));
-  }
-  if (!(shutdown_grace_s >= 0)) return Fail(absl::StrCat("--shutdown_grace_s=", shutdown_grace_s, " is negative"));
-
-  sigset_t shutdown_signals;
-  sigemptyset(&shutdown_signals);
-  sigaddset(&shutdown_signals, SIGTERM);
-  sigaddset(&shutdown_signals, SIGINT);
-  if (pthread_sigmask(SIG_BLOCK, &shutdown_signals, nullptr) != 0) return Fail("cannot block SIGTERM/SIGINT");
+  absl::StatusOr<flare::services::ServerOptions> server_options = flare::services::ServerOptionsFromFlags("flare-arbiter");
+  if (!server_options.ok()) return Fail(server_options.status().ToString());
+  absl::StatusOr<flare::services::ShutdownSignals> signals = flare::services::ShutdownSignals::Block();
+  if (!signals.ok()) return Fail(signals.status().ToString());
 
   auto catalog = flare::arbiter::TaskCatalog::Load(absl::GetFlag(FLAGS_config_dir), absl::GetFlag(FLAGS_prompt_dir));
   if (!catalog.ok()) return Fail(catalog.status().ToString());
@@ -123,30 +101,13 @@ int main(int argc, char** argv) {
   auto service = flare::services::ArbiterServiceImpl::Create(options, *catalog, std::move(analysts), registry);
   if (!service.ok()) return Fail(service.status().ToString());
 
-  auto exposer = flare::metrics::Exposer::Start(absl::StrCat(host, ":", metrics_port));
-  if (!exposer.ok()) return Fail(exposer.status().ToString());
-  (*exposer)->Serve(registry);
+  auto server = flare::services::GrpcServer::Start(*server_options, {service->get()}, &registry);
+  if (!server.ok()) return Fail(server.status().ToString());
+  std::cerr << "flare-arbiter: " << (*server)->Describe() << "; backends " << absl::GetFlag(FLAGS_backends)
+            << ", default " << options.default_backend << "\n";
 
-  grpc::EnableDefaultHealthCheckService(true);
-  grpc::reflection::InitProtoReflectionServerBuilderPlugin();
-  grpc::ServerBuilder builder;
-  int bound_port = 0;
-  builder.AddListeningPort(absl::StrCat(host, ":", port), grpc::InsecureServerCredentials(), &bound_port);
-  builder.SetMaxReceiveMessageSize(static_cast<int>(max_message_bytes));
-  builder.RegisterService(service->get());
-  std::unique_ptr<grpc::Server> server = builder.BuildAndStart();
-  if (server == nullptr || bound_port == 0) return Fail(absl::StrCat("cannot serve gRPC on ", host, ":", port));
-  std::cerr << "flare-arbiter: serving gRPC on " << host << ":" << bound_port << " (backends "
-            << absl::GetFlag(FLAGS_backends) << ", default " << options.default_backend << "), metrics on " << host
-            << ":" << (*exposer)->port() << "/metrics\n";
-
-  int signal_number = 0;
-  sigwait(&shutdown_signals, &signal_number);
-  std::cerr << "flare-arbiter: " << strsignal(signal_number) << ", shutting down\n";
-  server->GetHealthCheckService()->Shutdown();
-  server->Shutdown(std::chrono::system_clock::now() +
-                   std::chrono::microseconds(static_cast<int64_t>(shutdown_grace_s * 1e6)));
-  server->Wait();
+  std::cerr << "flare-arbiter: " << signals->Wait() << ", shutting down\n";
+  (*server)->Shutdown();
   std::cerr << "flare-arbiter: stopped\n";
   return 0;
 }

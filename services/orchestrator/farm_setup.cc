@@ -21,8 +21,9 @@
 namespace flare::orch {
 namespace {
 
-absl::StatusOr<std::vector<std::string>> RemoteAdapterIds(const std::string& address) {
-  auto ch = grpc::CreateChannel(address, grpc::InsecureChannelCredentials());
+absl::StatusOr<std::vector<std::string>> RemoteAdapterIds(const std::string& address,
+                                                         const services::ClientSecurity& security) {
+  auto ch = services::MakeChannel(address, security);
   if (!ch->WaitForConnected(std::chrono::system_clock::now() + std::chrono::seconds(5))) {
     return absl::UnavailableError(absl::StrCat("flare-policy at ", address, " is unreachable"));
   }
@@ -31,7 +32,9 @@ absl::StatusOr<std::vector<std::string>> RemoteAdapterIds(const std::string& add
   v1::ListAdaptersResponse resp;
   grpc::ClientContext ctx;
   ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
-  if (auto s = services::FromGrpcStatus(stub->ListAdapters(&ctx, req, &resp)); !s.ok()) return s;
+  if (auto s = services::FromGrpcStatus(stub->ListAdapters(&ctx, req, &resp)); !s.ok()) {
+    return absl::Status(s.code(), absl::StrCat("flare-policy at ", address, ": ", s.message()));
+  }
   std::vector<std::string> ids;
   for (const auto& a : resp.adapters()) ids.push_back(a.adapter_id());
   return ids;
@@ -72,6 +75,8 @@ absl::StatusOr<MethodAdapters> AdaptersFor(const std::string& task_id, Method me
 
 absl::StatusOr<FarmSetup> MakeFarm(const FarmOptions& o) {
   FarmSetup setup;
+  GrpcLinkOptions link_options;
+  link_options.security = o.security;
   const std::string config_dir = o.config_dir.empty() ? sim::DefaultTaskConfigDir() : o.config_dir;
   std::vector<std::string> parts;
 
@@ -83,11 +88,11 @@ absl::StatusOr<FarmSetup> MakeFarm(const FarmOptions& o) {
     parts.push_back("sim: in-process");
   } else {
     for (const std::string& addr : o.sim_addresses) {
-      if (absl::StatusOr<std::unique_ptr<SimLink>> s = ConnectSim(addr); !s.ok()) return s.status();
+      if (absl::StatusOr<std::unique_ptr<SimLink>> s = ConnectSim(addr, link_options); !s.ok()) return s.status();
     }
     const std::vector<std::string> addrs = o.sim_addresses;
     setup.links.num_sim_replicas = static_cast<int>(addrs.size());
-    setup.links.make_sim = [addrs](int replica) { return ConnectSim(addrs[replica]); };
+    setup.links.make_sim = [addrs, link_options](int replica) { return ConnectSim(addrs[replica], link_options); };
     parts.push_back(absl::StrCat("sim: ", addrs.size(), " replica(s) over gRPC (", absl::StrJoin(addrs, ", "), ")"));
   }
 
@@ -102,12 +107,14 @@ absl::StatusOr<FarmSetup> MakeFarm(const FarmOptions& o) {
     };
     parts.push_back(absl::StrCat("policy: in-process (", dir, ")"));
   } else {
-    absl::StatusOr<std::vector<std::string>> ids = RemoteAdapterIds(o.policy_address);
+    absl::StatusOr<std::vector<std::string>> ids = RemoteAdapterIds(o.policy_address, o.security);
     if (!ids.ok()) return ids.status();
     setup.adapter_ids = *ids;
     const std::string addr = o.policy_address;
-    setup.links.make_policy = [addr]() { return ConnectPolicy(addr); };
-    setup.links.check_adapter = [addr](const std::string& id) { return CheckAdapterLoaded(addr, id); };
+    setup.links.make_policy = [addr, link_options]() { return ConnectPolicy(addr, link_options); };
+    setup.links.check_adapter = [addr, link_options](const std::string& id) {
+      return CheckAdapterLoaded(addr, id, link_options);
+    };
     parts.push_back(absl::StrCat("policy: gRPC (", addr, ")"));
   }
 
@@ -125,8 +132,8 @@ absl::StatusOr<FarmSetup> MakeFarm(const FarmOptions& o) {
     parts.push_back("monitor: oracle in-process (privileged state)");
   } else {
     const std::string addr = o.arbiter_address, backend = o.arbiter_backend;
-    setup.links.make_monitor = [addr, backend](Method m) {
-      return ConnectMonitor(addr, m == Method::kOracle ? "oracle" : backend);
+    setup.links.make_monitor = [addr, backend, link_options](Method m) {
+      return ConnectMonitor(addr, m == Method::kOracle ? "oracle" : backend, link_options);
     };
     parts.push_back(absl::StrCat("monitor: gRPC (", addr, ", backend ", backend.empty() ? "default" : backend,
                                  "; oracle for method oracle)"));

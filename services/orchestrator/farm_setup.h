@@ -10,6 +10,7 @@
 
 #include "absl/status/statusor.h"
 #include "core/orchestrator/eval_farm.h"
+#include "services/common/security.h"
 
 namespace flare::orch {
 
@@ -20,6 +21,7 @@ struct FarmOptions {
   std::string arbiter_backend;             // the backend method `flare` asks for ("" = arbiter default)
   std::string model_dir;                   // in-process policy: backbone + adapters/ (default models/vla_lowdim)
   std::string config_dir;                  // task configs
+  services::ClientSecurity security;       // TLS and bearer token for the services given by address
 };
 
 // The links, and the adapter ids the policy holds (for choosing each method's adapters).

@@ -21,13 +21,15 @@ std::chrono::system_clock::time_point After(double s) {
 }
 
 absl::StatusOr<std::shared_ptr<grpc::Channel>> Dial(const std::string& address, const std::string& what,
-                                                    double timeout_s) {
-  grpc::ChannelArguments args;
-  args.SetMaxReceiveMessageSize(64 << 20);
-  auto ch = grpc::CreateCustomChannel(address, grpc::InsecureChannelCredentials(), args);
-  if (!ch->WaitForConnected(After(timeout_s))) {
+                                                    const GrpcLinkOptions& o) {
+  std::shared_ptr<grpc::Channel> ch = services::MakeChannel(address, o.security, 64 << 20);
+  if (!ch->WaitForConnected(After(o.connect_timeout_s))) {
     return absl::UnavailableError(absl::StrCat(what, " at ", address, " is unreachable (no connection within ",
-                                               timeout_s, " s)"));
+                                               o.connect_timeout_s, " s",
+                                               o.security.tls ? "; TLS: check that it serves TLS with a certificate "
+                                                                "--tls_ca trusts, for --tls_server_name"
+                                                              : "",
+                                               ")"));
   }
   return ch;
 }
@@ -383,27 +385,27 @@ class GrpcMonitor : public MonitorLink {
 }  // namespace
 
 absl::StatusOr<std::unique_ptr<SimLink>> ConnectSim(const std::string& address, const GrpcLinkOptions& options) {
-  absl::StatusOr<std::shared_ptr<grpc::Channel>> ch = Dial(address, "flare-sim", options.connect_timeout_s);
+  absl::StatusOr<std::shared_ptr<grpc::Channel>> ch = Dial(address, "flare-sim", options);
   if (!ch.ok()) return ch.status();
   return std::unique_ptr<SimLink>(new GrpcSim(address, *ch, options));
 }
 
 absl::StatusOr<std::unique_ptr<PolicyLink>> ConnectPolicy(const std::string& address, const GrpcLinkOptions& options) {
-  absl::StatusOr<std::shared_ptr<grpc::Channel>> ch = Dial(address, "flare-policy", options.connect_timeout_s);
+  absl::StatusOr<std::shared_ptr<grpc::Channel>> ch = Dial(address, "flare-policy", options);
   if (!ch.ok()) return ch.status();
   return std::unique_ptr<PolicyLink>(new GrpcPolicy(address, *ch, options));
 }
 
 absl::StatusOr<std::unique_ptr<MonitorLink>> ConnectMonitor(const std::string& address, const std::string& backend,
                                                             const GrpcLinkOptions& options) {
-  absl::StatusOr<std::shared_ptr<grpc::Channel>> ch = Dial(address, "flare-arbiter", options.connect_timeout_s);
+  absl::StatusOr<std::shared_ptr<grpc::Channel>> ch = Dial(address, "flare-arbiter", options);
   if (!ch.ok()) return ch.status();
   return std::unique_ptr<MonitorLink>(new GrpcMonitor(address, *ch, backend, options));
 }
 
 absl::Status CheckAdapterLoaded(const std::string& address, const std::string& adapter_id,
                                 const GrpcLinkOptions& options) {
-  absl::StatusOr<std::shared_ptr<grpc::Channel>> ch = Dial(address, "flare-policy", options.connect_timeout_s);
+  absl::StatusOr<std::shared_ptr<grpc::Channel>> ch = Dial(address, "flare-policy", options);
   if (!ch.ok()) return ch.status();
   auto stub = v1::PolicyService::NewStub(*ch);
   v1::ListAdaptersRequest req;

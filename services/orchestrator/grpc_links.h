@@ -8,6 +8,7 @@
 #include <string>
 
 #include "core/orchestrator/links.h"
+#include "services/common/security.h"
 
 namespace flare::orch {
 
@@ -17,9 +18,11 @@ struct GrpcLinkOptions {
   double stream_deadline_s = 3600.0;  // one episode's streams
   double connect_timeout_s = 5.0;     // waiting for a channel at creation
   int image_px = 84;
+  services::ClientSecurity security;  // TLS and bearer token of every channel (default: plaintext, none)
 };
 
-// UNAVAILABLE naming the address when the service cannot be reached within connect_timeout_s.
+// UNAVAILABLE naming the address when the service cannot be reached within connect_timeout_s (with
+// TLS this includes a failed handshake: an untrusted certificate or a name it does not carry).
 absl::StatusOr<std::unique_ptr<SimLink>> ConnectSim(const std::string& address, const GrpcLinkOptions& options = {});
 absl::StatusOr<std::unique_ptr<PolicyLink>> ConnectPolicy(const std::string& address,
                                                           const GrpcLinkOptions& options = {});

@@ -2,6 +2,7 @@
 notebook executed with `jupyter nbconvert --execute`, so that neither can rot."""
 import json
 import os
+import socket
 import subprocess
 
 import numpy as np
@@ -82,9 +83,13 @@ def test_errors_are_typed_and_carry_the_server_message(evaluated_farm, client_mo
     dead = fc.Farm(orchestrator=f"127.0.0.1:{free_port()}", timeout_s=2)
     with pytest.raises(fc.errors.Unavailable):
         dead.results("x")
-    hurried = fc.Farm(orchestrator=evaluated_farm.grpc["orchestrator"][0], timeout_s=1e-6)
-    with pytest.raises(fc.errors.DeadlineExceeded):
-        hurried.results(evaluated_farm.eval_id)
+    # A peer that accepts the connection and never answers: the deadline always passes first (a tiny
+    # deadline on the live orchestrator is rounded up to a millisecond by gRPC, which a fast answer beats).
+    with socket.socket() as silent:
+        silent.bind(("127.0.0.1", 0))
+        silent.listen()
+        with pytest.raises(fc.errors.DeadlineExceeded):
+            fc.Farm(orchestrator=f"127.0.0.1:{silent.getsockname()[1]}", timeout_s=1).results("x")
     with pytest.raises(ValueError, match="no address for policy"):
         fc.Farm(orchestrator="x:1").list_adapters()
 

@@ -1,6 +1,6 @@
 """The client's bearer token and TLS options against a real gRPC server (Python's, in this process)
-that checks the token and serves over TLS with a certificate made by openssl: the flare services do
-not verify tokens or serve TLS yet (docs/deployment.md), so this pins the client's side."""
+that checks the token and serves over TLS with a certificate made by openssl: this pins the client's
+side alone. The flare services' own check is tested in tests/python/test_security.py."""
 import subprocess
 from concurrent import futures
 

@@ -1,9 +1,12 @@
 """deploy/k8s checked offline: the Kustomize overlay's resources parse, selectors and ports line up,
 every flag a container passes is one its binary knows, probes use the image's health probe, the sim
 workers autoscale, the policy lands on accelerator nodes, the evaluation is a Job, pods carry scrape
-annotations for the port that serves /metrics."""
+annotations for the port that serves /metrics; every service serves TLS and checks the bearer token
+from the Secrets, every client (links, probes, the Job) uses them, and make-secrets.sh's certificate
+and token work with a real flare-sim configured as the manifests configure it."""
 import os
 import re
+import socket
 import subprocess
 
 import pytest
@@ -123,7 +126,7 @@ def test_sim_autoscales_policy_on_accelerators_evaluation_is_a_job(resources):
     args = job["template"]["spec"]["containers"][0]["args"]
     assert args[0] == "eval" and args[args.index("--orchestrator") + 1] == "orchestrator:50054"
     claims = {v["persistentVolumeClaim"]["claimName"] for _, t in pod_specs(resources)
-              for v in t["spec"].get("volumes", [])}
+              for v in t["spec"].get("volumes", []) if "persistentVolumeClaim" in v}
     assert claims == set(by_kind(resources, "PersistentVolumeClaim"))
 
 
@@ -134,3 +137,90 @@ def test_kustomize_images_are_the_dockerfile_targets(resources):
     assert used == {i["name"] for i in kust["images"]}
     for image in used:
         assert image.split("/")[-1] in stages, image
+
+
+SECRET_PATHS = {"flare-tls": "/etc/flare/tls", "flare-auth": "/etc/flare/auth"}
+
+
+def mounted_files(tpl, container):
+    """Path -> (secret, key) for every file of a Secret volume the container mounts."""
+    volumes = {v["name"]: v for v in tpl["spec"].get("volumes", [])}
+    out = {}
+    for m in container.get("volumeMounts", []):
+        secret = volumes[m["name"]].get("secret")
+        if secret is None:
+            continue
+        keys = [i["key"] for i in secret["items"]] if "items" in secret else {
+            "flare-tls": ["ca.crt", "tls.crt", "tls.key"], "flare-auth": ["token"]}[secret["secretName"]]
+        for k in keys:
+            out[f"{m['mountPath']}/{k}"] = (secret["secretName"], k)
+    return out
+
+
+def flag_values(args):
+    out, i = {}, 0
+    while i < len(args):
+        a = args[i]
+        if a.startswith("--") and "=" in a:
+            k, v = a[2:].split("=", 1)
+        elif a.startswith("--") and i + 1 < len(args) and not args[i + 1].startswith("--"):
+            k, v = a[2:], args[i + 1]
+            i += 1
+        else:
+            k, v = a.lstrip("-"), ""
+        out[k] = v
+        i += 1
+    return out
+
+
+def test_every_service_serves_tls_with_the_token_and_every_client_uses_them(resources):
+    deps = by_kind(resources, "Deployment")
+    assert set(deps) == {"sim", "policy", "arbiter", "orchestrator"}
+    for name, d in deps.items():
+        tpl = d["spec"]["template"]
+        c = tpl["spec"]["containers"][0]
+        files = mounted_files(tpl, c)
+        flags = flag_values(c["args"])
+        assert files[flags["tls_cert"]] == ("flare-tls", "tls.crt"), name
+        assert files[flags["tls_key"]] == ("flare-tls", "tls.key"), name
+        assert files[flags["auth_token_file"]] == ("flare-auth", "token"), name
+        for probe in ("readinessProbe", "livenessProbe"):
+            if probe in c:
+                p = flag_values(c[probe]["exec"]["command"][1:])
+                assert files[p["tls_ca"]] == ("flare-tls", "ca.crt") and p["tls_server_name"] == "flare", (name, probe)
+    orch = flag_values(deps["orchestrator"]["spec"]["template"]["spec"]["containers"][0]["args"])
+    assert orch["tls_ca"] == "/etc/flare/tls/ca.crt" and orch["tls_server_name"] == "flare"
+    job = by_kind(resources, "Job")["evaluation"]["spec"]["template"]
+    c = job["spec"]["containers"][0]
+    files = mounted_files(job, c)
+    flags = flag_values(c["args"][1:])
+    assert files[flags["tls_ca"]] == ("flare-tls", "ca.crt") and flags["tls_server_name"] == "flare"
+    assert files[flags["auth_token_file"]] == ("flare-auth", "token")
+    assert ("flare-tls", "tls.key") not in files.values(), "the Job needs no private key"
+
+
+def test_make_secrets_output_secures_a_real_service(bin_dir, tmp_path):
+    """make-secrets.sh's files, mounted where the manifests mount them, start flare-sim as sim.yaml
+    does; flare-health reaches it as the probes do (by IP, checking the name 'flare')."""
+    run(["bash", os.path.join(K8S, "make-secrets.sh"), "--out", str(tmp_path), "--no-apply", "--days", "1"])
+    run(["openssl", "verify", "-CAfile", str(tmp_path / "ca.crt"), str(tmp_path / "tls.crt")])
+    assert len((tmp_path / "token").read_text().strip()) == 64
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = {k: v for k, v in os.environ.items() if k != "FLARE_AUTH_TOKEN"}
+    sim = subprocess.Popen([os.path.join(bin_dir, "flare-sim"), "--host=127.0.0.1", f"--port={port}",
+                            "--metrics_port=0", f"--tls_cert={tmp_path}/tls.crt", f"--tls_key={tmp_path}/tls.key",
+                            f"--auth_token_file={tmp_path}/token"], stdout=subprocess.DEVNULL,
+                           stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        r = run([os.path.join(bin_dir, "flare-health"), "--addr", f"127.0.0.1:{port}", "--timeout_s", "60",
+                 "--tls_ca", str(tmp_path / "ca.crt"), "--tls_server_name", "flare"], ok=False, env=env)
+        assert r.returncode == 0, r.stderr
+        for name in ("sim", "orchestrator.flare.svc", "localhost"):  # other names the certificate carries
+            r = run([os.path.join(bin_dir, "flare-health"), "--addr", f"127.0.0.1:{port}", "--timeout_s", "30",
+                     "--tls_ca", str(tmp_path / "ca.crt"), "--tls_server_name", name], ok=False, env=env)
+            assert r.returncode == 0, (name, r.stderr)
+    finally:
+        sim.terminate()
+        sim.wait(timeout=30)

@@ -115,14 +115,15 @@ def image_to_array(img):
 
 
 class _Service:
-    def __init__(self, address, name, stub_cls, timeout_s, token=None, root_certificates=None):
+    def __init__(self, address, name, stub_cls, timeout_s, token=None, root_certificates=None, server_name=None):
         if not address:
             raise ValueError(f"no address for {name}: pass {name}='host:port'")
         self.address, self.name, self.timeout_s = address, name, timeout_s
         self.metadata = (("authorization", f"Bearer {token}"),) if token else None
         if root_certificates is not None:
             creds = grpc.ssl_channel_credentials(root_certificates=root_certificates or None)
-            self.channel = grpc.secure_channel(address, creds, options=_CHANNEL_OPTIONS)
+            options = _CHANNEL_OPTIONS + ([("grpc.ssl_target_name_override", server_name)] if server_name else [])
+            self.channel = grpc.secure_channel(address, creds, options=options)
         else:
             self.channel = grpc.insecure_channel(address, options=_CHANNEL_OPTIONS)
         self.stub = stub_cls(self.channel)
@@ -138,16 +139,18 @@ class Farm:
     """Clients of a farm's services. Each address is host:port; pass only those you use.
 
     timeout_s is the deadline of every unary call; eval_timeout_s bounds a whole run_evaluation stream.
-    token, when given, is sent as "authorization: Bearer <token>" on every call. tls=True uses TLS with
-    the system's roots, or the PEM bytes of root_certificates (tls_roots) when given; off by default.
-    (The services verify neither yet: see docs/deployment.md.)
+    token, when given, is sent as "authorization: Bearer <token>" on every call (services started with
+    --auth_token_file check it). tls=True uses TLS with the system's roots, or the PEM bytes tls_roots
+    when given (services started with --tls_cert); off by default. tls_server_name is the name checked
+    against the servers' certificates instead of the address host. See docs/deployment.md, Security.
     """
 
     def __init__(self, orchestrator=None, sim=None, policy=None, timeout_s=30.0, eval_timeout_s=3600.0,
-                 token=None, tls=False, tls_roots=None):
+                 token=None, tls=False, tls_roots=None, tls_server_name=None):
         self.timeout_s, self.eval_timeout_s = timeout_s, eval_timeout_s
         self._token = token
-        self._roots = (tls_roots or b"") if (tls or tls_roots) else None
+        self._roots = (tls_roots or b"") if (tls or tls_roots or tls_server_name) else None
+        self._server_name = tls_server_name
         self._addr = {"orchestrator": orchestrator, "sim": sim, "policy": policy}
         self._svc = {}
 
@@ -155,7 +158,8 @@ class Farm:
         if name not in self._svc:
             stub = {"orchestrator": orchestrator_pb2_grpc.OrchestratorServiceStub,
                     "sim": sim_pb2_grpc.SimServiceStub, "policy": policy_pb2_grpc.PolicyServiceStub}[name]
-            self._svc[name] = _Service(self._addr[name], name, stub, self.timeout_s, self._token, self._roots)
+            self._svc[name] = _Service(self._addr[name], name, stub, self.timeout_s, self._token, self._roots,
+                                       self._server_name)
         return self._svc[name]
 
     def close(self):
