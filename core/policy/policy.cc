@@ -9,6 +9,7 @@
 #include "absl/synchronization/mutex.h"
 #include "core/policy/adapter.h"
 #include "core/policy/safetensors.h"
+#include "core/policy/torchscript_model.h"
 #include "core/policy/vla_net.h"
 
 namespace flare::policy {
@@ -22,14 +23,17 @@ using internal::VlaNet;
 using ::flare::NowS;
 
 struct Entry {
-  TorchAdapter adapter;
+  TorchAdapter adapter;                                                  // VlaNet models
+  std::shared_ptr<const internal::TorchScriptAdapter> ts_adapter;        // TorchScript models
   AdapterInfo info;
 };
 
 }  // namespace
 
 struct Policy::Impl {
+  // Exactly one of the two backends: FLARE's own network, or a user's TorchScript module.
   std::unique_ptr<VlaNet> net;
+  std::unique_ptr<internal::TorchScriptModel> ts;
   std::string adapter_root;
   torch::Tensor obs_mean, obs_std, act_mean, act_std;
 
@@ -72,26 +76,34 @@ absl::StatusOr<std::unique_ptr<Policy>> Policy::Load(const std::string& model_di
   const std::string config_path = (fs::path(model_dir) / kModelConfigFile).string();
   auto text = ReadFileToString(config_path);
   if (!text.ok()) return text.status();
-  auto config = ParseModelConfig(*text, config_path);
-  if (!config.ok()) return config.status();
-  auto weights = ReadSafetensors((fs::path(model_dir) / kModelWeightsFile).string());
-  if (!weights.ok()) return weights.status();
   auto impl = std::make_unique<Impl>();
-  try {
-    impl->net = std::make_unique<VlaNet>(*config);
-    if (auto s = impl->net->FromSafetensors(*weights); !s.ok()) {
-      return absl::InvalidArgumentError(absl::StrCat(model_dir, ": ", s.message()));
+  if (internal::IsTorchScriptConfig(*text)) {
+    auto spec = internal::ParseTorchScriptConfig(*text, config_path);
+    if (!spec.ok()) return spec.status();
+    auto ts = internal::TorchScriptModel::Load(model_dir, *spec);
+    if (!ts.ok()) return ts.status();
+    impl->ts = std::move(*ts);
+  } else {
+    auto config = ParseModelConfig(*text, config_path);
+    if (!config.ok()) return config.status();
+    auto weights = ReadSafetensors((fs::path(model_dir) / kModelWeightsFile).string());
+    if (!weights.ok()) return weights.status();
+    try {
+      impl->net = std::make_unique<VlaNet>(*config);
+      if (auto s = impl->net->FromSafetensors(*weights); !s.ok()) {
+        return absl::InvalidArgumentError(absl::StrCat(model_dir, ": ", s.message()));
+      }
+      const Normalizer& n = config->norm;
+      auto vec = [](const std::vector<float>& v) {
+        return torch::from_blob(const_cast<float*>(v.data()), {1, static_cast<int64_t>(v.size())}, torch::kFloat).clone();
+      };
+      impl->obs_mean = vec(n.obs_mean);
+      impl->obs_std = vec(n.obs_std);
+      impl->act_mean = vec(n.act_mean).repeat({1, config->chunk});
+      impl->act_std = vec(n.act_std).repeat({1, config->chunk});
+    } catch (const c10::Error& e) {
+      return absl::InternalError(absl::StrCat("libtorch: ", e.what_without_backtrace()));
     }
-    const Normalizer& n = config->norm;
-    auto vec = [](const std::vector<float>& v) {
-      return torch::from_blob(const_cast<float*>(v.data()), {1, static_cast<int64_t>(v.size())}, torch::kFloat).clone();
-    };
-    impl->obs_mean = vec(n.obs_mean);
-    impl->obs_std = vec(n.obs_std);
-    impl->act_mean = vec(n.act_mean).repeat({1, config->chunk});
-    impl->act_std = vec(n.act_std).repeat({1, config->chunk});
-  } catch (const c10::Error& e) {
-    return absl::InternalError(absl::StrCat("libtorch: ", e.what_without_backtrace()));
   }
   impl->adapter_root = options.adapter_root.empty() ? (fs::path(model_dir) / "adapters").string() : options.adapter_root;
   std::unique_ptr<Policy> policy(new Policy(std::move(impl)));
@@ -128,9 +140,15 @@ absl::StatusOr<AdapterInfo> Policy::LoadAdapter(const std::string& adapter_id, c
   if (!adapter.ok()) return adapter.status();
   auto entry = std::make_shared<Entry>();
   try {
-    auto t = internal::FromLoraAdapter(*adapter, *impl_->net);
-    if (!t.ok()) return t.status();
-    entry->adapter = std::move(*t);
+    if (impl_->ts) {
+      auto t = impl_->ts->MakeAdapter(*adapter);
+      if (!t.ok()) return t.status();
+      entry->ts_adapter = std::move(*t);
+    } else {
+      auto t = internal::FromLoraAdapter(*adapter, *impl_->net);
+      if (!t.ok()) return t.status();
+      entry->adapter = std::move(*t);
+    }
   } catch (const c10::Error& e) {
     return absl::InternalError(absl::StrCat("libtorch: ", e.what_without_backtrace()));
   }
@@ -144,9 +162,10 @@ absl::StatusOr<AdapterInfo> Policy::LoadAdapter(const std::string& adapter_id, c
   info.reset_object = adapter->config.reset_object;
   info.instruction = adapter->config.instruction;
   info.parameter_count = adapter->ParameterCount();
-  info.memory_bytes = entry->adapter.MemoryBytes();
+  info.memory_bytes = entry->ts_adapter ? internal::TorchScriptModel::MemoryBytes(*entry->ts_adapter)
+                                        : entry->adapter.MemoryBytes();
   info.load_s = NowS() - t0;
-  if (!info.instruction.empty()) impl_->Lang(info.instruction);  // warm the cache off the request path
+  if (!info.instruction.empty() && impl_->net) impl_->Lang(info.instruction);  // warm the cache off the request path
   absl::MutexLock l(&impl_->registry_mu);
   if (!replace && impl_->registry.count(adapter_id)) {
     return absl::AlreadyExistsError(absl::StrCat("adapter '", adapter_id, "' is already loaded (set replace)"));
@@ -165,7 +184,7 @@ absl::Status Policy::UnloadAdapter(const std::string& adapter_id) {
     impl_->registry.erase(it);
   }
   absl::MutexLock l(&impl_->net_mu);
-  if (impl_->merged == removed) {
+  if (impl_->net && impl_->merged == removed) {
     impl_->net->Unmerge();
     impl_->merged.reset();
   }
@@ -187,7 +206,7 @@ absl::StatusOr<AdapterInfo> Policy::GetAdapter(const std::string& adapter_id) co
 }
 
 std::vector<absl::StatusOr<InferResult>> Policy::InferBatch(const std::vector<InferRequest>& requests) {
-  const ModelConfig& c = impl_->net->config();
+  const ModelConfig& c = config();
   std::vector<absl::StatusOr<InferResult>> results(requests.size(), absl::UnknownError("not run"));
   // Validate each row and snapshot its adapter.
   std::vector<int> rows;
@@ -208,7 +227,7 @@ std::vector<absl::StatusOr<InferResult>> Policy::InferBatch(const std::vector<In
       }
       entry = it->second;
     }
-    auto f = LowDimFeatures(r.low_dim, c.max_objects);
+    auto f = impl_->ts ? impl_->ts->Features(r.low_dim) : LowDimFeatures(r.low_dim, c.max_objects);
     if (!f.ok()) {
       results[i] = f.status();
       continue;
@@ -219,6 +238,28 @@ std::vector<absl::StatusOr<InferResult>> Policy::InferBatch(const std::vector<In
     entries.push_back(std::move(entry));
   }
   if (rows.empty()) return results;
+  if (impl_->ts) {
+    std::vector<const internal::TorchScriptAdapter*> ts_adapters;
+    for (const auto& e : entries) ts_adapters.push_back(e ? e->ts_adapter.get() : nullptr);
+    const double t0 = NowS();
+    auto y = impl_->ts->Run(feats, instructions, ts_adapters);
+    const double dt = NowS() - t0;
+    const int K = c.chunk, A = c.action_dim;
+    for (size_t i = 0; i < rows.size(); ++i) {
+      if (!y.ok()) {
+        results[rows[i]] = y.status();
+        continue;
+      }
+      InferResult res;
+      res.batch_size = static_cast<int>(rows.size());
+      res.inference_s = dt;
+      res.chunk.resize(K);
+      for (int k = 0; k < K; ++k)
+        for (int d = 0; d < A; ++d) res.chunk[k][d] = (*y)[i * K * A + k * A + d];
+      results[rows[i]] = std::move(res);
+    }
+    return results;
+  }
   try {
     torch::NoGradGuard no_grad;
     const int64_t n = static_cast<int64_t>(rows.size()), F = c.FeatureDim();
@@ -276,6 +317,7 @@ absl::Status Policy::Merge(const std::string& adapter_id) {
     if (it == impl_->registry.end()) return absl::NotFoundError(absl::StrCat("adapter '", adapter_id, "' is not loaded"));
     entry = it->second;
   }
+  if (impl_->ts) return absl::OkStatus();  // TorchScript adapters are always merged (own module copy)
   absl::MutexLock l(&impl_->net_mu);
   impl_->net->Merge(&entry->adapter);
   impl_->merged = entry;
@@ -283,12 +325,18 @@ absl::Status Policy::Merge(const std::string& adapter_id) {
 }
 
 void Policy::Unmerge() {
+  if (impl_->ts) return;
   absl::MutexLock l(&impl_->net_mu);
   impl_->net->Unmerge();
   impl_->merged.reset();
 }
 
-const ModelConfig& Policy::config() const { return impl_->net->config(); }
+const ModelConfig& Policy::config() const { return impl_->ts ? impl_->ts->spec().model : impl_->net->config(); }
+std::vector<std::string> Policy::RequiredLowDimKeys() const {
+  if (impl_->ts) return impl_->ts->RequiredLowDimKeys();
+  return {"robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object"};
+}
+bool Policy::is_torchscript() const { return impl_->ts != nullptr; }
 const std::string& Policy::adapter_root() const { return impl_->adapter_root; }
 int Policy::CachedInstructions() const {
   absl::MutexLock l(&impl_->lang_mu);

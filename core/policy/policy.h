@@ -64,7 +64,10 @@ struct PolicyOptions {
 class Policy {
  public:
   // Reads <model_dir>/policy_config.json and model.safetensors. NOT_FOUND when either is missing;
-  // INVALID_ARGUMENT for a malformed config or weights that do not fit it.
+  // INVALID_ARGUMENT for a malformed config or weights that do not fit it. A config with "format":
+  // "torchscript" loads <model_dir>/model.pt instead (a user's own module; see torchscript_model.h):
+  // INVALID_ARGUMENT for a file that is no TorchScript archive or whose forward has another signature.
+  // Its adapters are merged into a per-adapter copy of the module, so Merge/Unmerge do nothing there.
   static absl::StatusOr<std::unique_ptr<Policy>> Load(const std::string& model_dir, const PolicyOptions& options = {});
   ~Policy();
   Policy(const Policy&) = delete;
@@ -91,7 +94,12 @@ class Policy {
   absl::Status Merge(const std::string& adapter_id);
   void Unmerge();
 
+  // For a TorchScript model (policy_config.json "format": "torchscript", docs/policy.md) chunk,
+  // action_dim, max_objects, vocab_size and max_tokens are its own and head is "torchscript".
   const ModelConfig& config() const;
+  // The low_dim keys every request must carry.
+  std::vector<std::string> RequiredLowDimKeys() const;
+  bool is_torchscript() const;
   const std::string& adapter_root() const;
   // Instruction strings are encoded once and cached; this many are cached now.
   int CachedInstructions() const;

@@ -200,9 +200,7 @@ grpc::Status PolicyServiceImpl::GetPolicyInfo(grpc::ServerContext*, const v1::Ge
   response->set_chunk_size(c.chunk);
   response->set_action_dim(c.action_dim);
   response->set_max_objects(c.max_objects);
-  for (const char* k : {"robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object"}) {
-    response->add_required_low_dim_keys(k);
-  }
+  for (const std::string& k : policy_->RequiredLowDimKeys()) response->add_required_low_dim_keys(k);
   response->set_adapter_root(policy_->adapter_root());
   response->set_max_batch(batching_.max_batch);
   response->set_max_batch_delay_s(absl::ToDoubleSeconds(batching_.max_delay));
