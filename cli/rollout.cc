@@ -12,7 +12,7 @@ namespace flare::cli {
 namespace {
 
 int RunRollout(const std::vector<std::string>& argv) {
-  auto args = ParseArgs(argv, {"task", "model", "adapter", "n", "video", "video_count", "seed", "exec", "workers", "threads"}, {});
+  auto args = ParseArgs(argv, {"task", "model", "adapter", "n", "video", "video_count", "seed", "exec", "workers", "threads", "trace"}, {});
   auto fail = [](const absl::Status& s) {
     std::fprintf(stderr, "flare rollout: %s\n", s.ToString().c_str());
     return 1;
@@ -42,6 +42,7 @@ int RunRollout(const std::vector<std::string>& argv) {
   ro.workers = *workers;
   ro.video_dir = args->Get("video");
   ro.video_count = *video_count;
+  ro.trace_dir = args->Get("trace");
   Progress progress(absl::StrFormat("rollout %s/%s", spec->id, ro.adapter_id), ro.n);
   ro.on_episode = [&](int done, int ok) { progress.Update(done, absl::StrFormat("success %d/%d", ok, done)); };
   auto r = policy::RunRollouts(policy->get(), *spec, ro);
@@ -59,7 +60,7 @@ int RunRollout(const std::vector<std::string>& argv) {
 }
 
 const CommandRegistrar kReg("rollout",
-                            "rollout --task T --model DIR [--adapter NAME] [--n 50] [--video DIR] [--exec K] [--workers W]\n"
+                            "rollout --task T --model DIR [--adapter NAME] [--n 50] [--video DIR] [--trace DIR] [--exec K] [--workers W]\n"
                             "                                 run a policy adapter in-process on the simulator; success rate with its Wilson interval",
                             &RunRollout);
 

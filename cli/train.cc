@@ -14,7 +14,7 @@ int RunTrain(const std::vector<std::string>& argv) {
   auto args = ParseArgs(argv,
                         {"data", "out", "backbone", "adapter", "rank", "alpha", "dropout", "steps", "batch", "lr",
                          "seed", "threads", "checkpoint_every", "eval_every", "hidden", "chunk", "max_demos",
-                         "instruction", "reset_object"},
+                         "instruction", "reset_object", "lr_schedule"},
                         {"no_resume"});
   if (!args.ok()) {
     std::fprintf(stderr, "flare train: %s\n", args.status().ToString().c_str());
@@ -27,6 +27,7 @@ int RunTrain(const std::vector<std::string>& argv) {
   o.adapter_name = args->Get("adapter");
   o.instruction = args->Get("instruction");
   o.reset_object = args->Get("reset_object");
+  o.lr_schedule = args->Get("lr_schedule", "constant");
   o.resume = !args->Has("no_resume");
   struct IntOpt {
     const char* key;
@@ -82,7 +83,7 @@ int RunTrain(const std::vector<std::string>& argv) {
 }
 
 const CommandRegistrar kReg("train",
-                            "train --data A.hdf5[,B.hdf5] --out DIR [--backbone DIR --adapter NAME --rank R] [--steps N]\n"
+                            "train --data A.hdf5[,B.hdf5] --out DIR [--backbone DIR --adapter NAME --rank R] [--steps N] [--lr R --lr_schedule constant|cosine]\n"
                             "                                 train the policy backbone, or a LoRA adapter on a frozen backbone",
                             &RunTrain);
 

@@ -98,6 +98,22 @@ TEST_F(TrainedModel, SameSeedGivesTheSameModelAndResumeContinuesExactly) {
   EXPECT_EQ(ReadBytes(a + "/model.safetensors"), ReadBytes(b + "/model.safetensors"));
 }
 
+TEST_F(TrainedModel, UnknownLearningRateScheduleIsRejected) {
+  TrainOptions o = SmallOptions(*data_, Fresh("bad_schedule"), 10);
+  o.lr_schedule = "linear";
+  auto r = Train(o);
+  ASSERT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(r.status().message(), HasSubstr("\"linear\""));
+}
+
+TEST_F(TrainedModel, CosineScheduleFitsTheDataToo) {
+  TrainOptions o = SmallOptions(*data_, Fresh("cosine"), 600);
+  o.lr_schedule = "cosine";
+  auto r = Train(o);
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_LT(r->final_loss, 0.35 * r->first_loss) << r->first_loss << " -> " << r->final_loss;
+}
+
 TEST_F(TrainedModel, AdapterTrainsOnTheFrozenBackboneAndLoads) {
   EXPECT_LT(adapter_report_->final_loss, 0.5 * adapter_report_->first_loss);
   EXPECT_EQ(adapter_report_->trainable_parameters, 4 * ((128 + 64) + (64 + 64) + (64 + 64) + (64 + 21)));

@@ -5,6 +5,7 @@
 #include <atomic>
 #include <chrono>
 #include <filesystem>
+#include <fstream>
 #include <mutex>
 #include <thread>
 
@@ -61,6 +62,7 @@ absl::StatusOr<RolloutReport> RunRollouts(Policy* policy, const sim::TaskSpec& s
     instruction = spec.instruction;
   }
   if (!o.video_dir.empty()) std::filesystem::create_directories(o.video_dir);
+  if (!o.trace_dir.empty()) std::filesystem::create_directories(o.trace_dir);
   RolloutReport report;
   report.trials = o.n;
   report.episodes.resize(o.n);
@@ -85,6 +87,10 @@ absl::StatusOr<RolloutReport> RunRollouts(Policy* policy, const sim::TaskSpec& s
       const bool record = !o.video_dir.empty() && i < o.video_count;
       EpisodeOutcome out;
       out.seed = seed;
+      std::ofstream trace;
+      if (!o.trace_dir.empty() && i < o.trace_count) {
+        trace.open(absl::StrFormat("%s/%s_%s_seed%llu.csv", o.trace_dir, spec.id, o.adapter_id, (unsigned long long)seed));
+      }
       for (int t = 0; st.ok() && t < spec.horizon_steps; ++t) {
         sim::Observation obs = (*env)->Observe(record);
         if (record) {
@@ -102,6 +108,22 @@ absl::StatusOr<RolloutReport> RunRollouts(Policy* policy, const sim::TaskSpec& s
         }
         auto a = runner.Act(obs);
         if (!a.ok()) { st = a.status(); break; }
+        if (trace.is_open()) {
+          if (t == 0) {
+            trace << "step";
+            for (const auto& [key, v] : obs.low_dim) {
+              for (size_t k = 0; k < v.size(); ++k) trace << ',' << key << '_' << k;
+            }
+            for (int k = 0; k < 7; ++k) trace << ",action_" << k;
+            trace << '\n';
+          }
+          trace << t;
+          for (const auto& [key, v] : obs.low_dim) {
+            for (double x : v) trace << ',' << x;
+          }
+          for (double x : *a) trace << ',' << x;
+          trace << '\n';
+        }
         auto r = (*env)->Step(*a);
         if (!r.ok()) { st = r.status(); break; }
         out.steps = t + 1;

@@ -50,6 +50,10 @@ struct RolloutOptions {
   int workers = 1;          // episodes in parallel threads, one Env each, one shared Policy
   std::string video_dir;    // when set, the first video_count episodes are recorded as MP4
   int video_count = 3;
+  // When set, the first trace_count episodes each write <trace_dir>/<task>_<adapter>_seed<S>.csv: one
+  // row per control step with the low_dim observation and the action taken (for diagnosis).
+  std::string trace_dir;
+  int trace_count = 3;
   std::function<void(int done, int successes)> on_episode;
 };
 

@@ -164,6 +164,9 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
   const bool adapter_mode = !o.backbone_dir.empty();
   if (adapter_mode && o.adapter_name.empty()) return absl::InvalidArgumentError("--adapter NAME is required with --backbone");
   if (adapter_mode && (o.rank < 1 || !(o.alpha > 0))) return absl::InvalidArgumentError("--rank and alpha must be positive");
+  if (o.lr_schedule != "constant" && o.lr_schedule != "cosine") {
+    return absl::InvalidArgumentError(absl::StrCat("lr schedule must be \"constant\" or \"cosine\", got \"", o.lr_schedule, "\""));
+  }
   torch::set_num_threads(std::max(1, o.num_threads));
   const double t_start = NowS();
   TrainReport report;
@@ -313,6 +316,11 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
       std::vector<int64_t> idx(o.batch_size);
       for (auto& i : idx) i = ts[pick(rng)];
       Batch b = MakeBatch(data.train, idx, F, K, A, obs_mean, obs_std, act_mean, act_std);
+      // The rate depends on the step alone, so a resumed run follows the same schedule.
+      const double lr_now = o.lr_schedule == "cosine" ? o.lr * 0.5 * (1.0 + std::cos(M_PI * step / o.steps)) : o.lr;
+      for (auto& group : optimizer.param_groups()) {
+        static_cast<torch::optim::AdamOptions&>(group.options()).lr(lr_now);
+      }
       optimizer.zero_grad();
       torch::Tensor loss = loss_of(b, true);
       loss.backward();
@@ -341,7 +349,7 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
                       {"train_samples", report.train_samples}, {"valid_samples", report.valid_samples},
                       {"first_loss", report.first_loss}, {"final_loss", report.final_loss},
                       {"valid_loss", report.valid_loss}, {"seconds", report.seconds},
-                      {"batch_size", o.batch_size},      {"lr", o.lr}, {"seed", o.seed},
+                      {"batch_size", o.batch_size},      {"lr", o.lr}, {"lr_schedule", o.lr_schedule}, {"seed", o.seed},
                       {"data", o.data_paths},            {"trainable_parameters", report.trainable_parameters},
                       {"rank", adapter_mode ? o.rank : 0}, {"threads", o.num_threads}};
     if (auto s = WriteFileAtomically((fs::path(o.out_dir) / "training_log.json").string(), log.dump(1) + "\n"); !s.ok()) return s;

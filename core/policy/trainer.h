@@ -30,6 +30,9 @@ struct TrainOptions {
   int steps = 20000;
   int batch_size = 256;
   double lr = 2.5e-4;  // the paper's constant rate
+  // "constant" (the paper's) or "cosine": lr * 0.5 * (1 + cos(pi * step / steps)), a decay to zero
+  // that a small network trained from scratch converges further with (docs/policy.md).
+  std::string lr_schedule = "constant";
   uint64_t seed = 0;
   int num_threads = 1;
   int checkpoint_every = 2000;  // steps; the checkpoint lives in <out_dir>/checkpoint

@@ -47,7 +47,7 @@ class PhaseExpert : public ScriptedExpert {
       const Pose X_WT = ph.target(env);
       const double e_pos = (X_WT.p - X_WE.p).norm();
       const double e_rot = AngleBetween(X_WE.q, X_WT.q);
-      const bool reached = e_pos < ph.pos_tol_m && e_rot < ph.rot_tol_rad;
+      const bool reached = (e_pos < ph.pos_tol_m && e_rot < ph.rot_tol_rad) || (ph.done && ph.done(env));
       if ((reached && steps_in_phase_ >= ph.min_steps) || steps_in_phase_ >= ph.max_steps) {
         if (ph.verify && ph.retry_from >= 0 && !ph.verify(env) && regrasps_ < kMaxRegrasps) {
           ++regrasps_;
@@ -201,7 +201,7 @@ Pose CarryTargetYaw(const Env& env, const std::string& object, const Eigen::Vect
 
 // Place the held object: carry above the goal, align there, lower, release, retreat.
 void AddPlace(std::vector<Phase>& plan, const std::string& object, std::function<PlaceGoal(const Env&)> goal,
-              double above_m, const Style& st, double pos_tol_m) {
+              double above_m, const Style& st, double pos_tol_m, LowerStyle lower) {
   auto target_at = [=](double dz) {
     return [=](const Env& env) {
       PlaceGoal g = goal(env);
@@ -220,8 +220,14 @@ void AddPlace(std::vector<Phase>& plan, const std::string& object, std::function
                   kClose, 0.01, 0.1, 0, 120, 1.0, [=](const Env& env) { *travel_z = env.EefPose_W().p.z(); }});
   plan.push_back({"above_" + object, target_at(above_m), kClose, 0.006, 0.05, 0, 60});
   plan.push_back({"align_" + object, target_at(0.3 * above_m), kClose, pos_tol_m, 0.03, 0, 40, 0.7});
-  // Lowering ends on contact as well: once the object rests, the hand cannot reach the target.
-  plan.push_back({"lower_" + object, target_at(0.0), kClose, std::max(pos_tol_m, 0.004), 0.06, 2, 25, 0.6});
+  // Lowering aims `lower.press_m` below the goal and ends once the held object's frame is lower than
+  // the goal by `lower.done_below_goal_m`: the hand presses rather than creeps, and the release
+  // starts from a state the scene shows. (Ending on the distance to the goal, which a load-sagging
+  // controller approaches ever slower, taught a policy to hover short of it.)
+  plan.push_back({"lower_" + object, target_at(-lower.press_m), kClose, 0.0, 0.06, 2, 25, 0.6});
+  plan.back().done = [=](const Env& env) {
+    return env.ObjectPose_W(object).p.z() < goal(env).p_WO.z() - lower.done_below_goal_m;
+  };
   int approach = -1;
   for (int i = static_cast<int>(plan.size()) - 1; i >= 0; --i) {
     if (plan[i].name == "approach_" + object) {

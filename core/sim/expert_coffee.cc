@@ -59,7 +59,7 @@ std::vector<Phase> CoffeePlan(const TaskSpec& spec, const Style& style) {
              bottom_offset.z() = 0.0;
              return PlaceGoal{p - bottom_offset, 0.0};
            },
-           0.08, st, 0.0015);
+           0.08, st, 0.0015, LowerStyle{0.006, 0.0});
   // Give the dropped pod time to settle, then check it: a pod left on the rim is picked up and
   // put in again.
   auto hold = std::make_shared<Pose>();

@@ -32,6 +32,10 @@ struct Phase {
   int retry_from = -1;
   // Checked when the phase ends: false sends the plan back to `retry_from` (same budget).
   std::function<bool(const Env&)> verify;
+  // When set and true (after min_steps), the phase is done whatever the distance to its target: a
+  // state the next phase starts from that the scene shows (an object come to rest, say), so a
+  // policy learning from the demos sees why the expert moved on.
+  std::function<bool(const Env&)> done;
 };
 
 // Adds a check that what the plan just did holds (for example the pod sits in its holder); if it
@@ -70,9 +74,14 @@ Pose CarryTargetYaw(const Env& env, const std::string& object, const Eigen::Vect
 // `descend_tol_m`), close, lift.
 void AddPick(std::vector<Phase>& plan, const std::string& object, double grasp_height_m, double lift_z_m,
              const Style& st, std::function<Eigen::Quaterniond(const Env&)> grasp_q, double descend_tol_m = 0.004);
+// How a place lowers the held object onto its goal (see AddPlace).
+struct LowerStyle {
+  double press_m = 0.0;             // the lowering target lies this far below the goal
+  double done_below_goal_m = 0.0;   // lowering ends when the object is this far below the goal
+};
 // Place the held object: carry above the goal, align there, lower, release, retreat.
 void AddPlace(std::vector<Phase>& plan, const std::string& object, std::function<PlaceGoal(const Env&)> goal,
-              double above_m, const Style& st, double pos_tol_m = 0.003);
+              double above_m, const Style& st, double pos_tol_m = 0.003, LowerStyle lower = {});
 
 std::vector<Phase> StackPlan(const TaskSpec& spec, const Style& st);
 std::vector<Phase> CoffeePlan(const TaskSpec& spec, const Style& st);

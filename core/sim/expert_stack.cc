@@ -8,6 +8,10 @@
 
 namespace flare::sim {
 
+// Place goals sit 4 mm above the rest height: press 12 mm below the goal and let go once the cube is
+// within 2 mm of resting on the one below.
+constexpr LowerStyle kStackLower{0.012, 0.002};
+
 std::vector<Phase> StackPlan(const TaskSpec& spec, const Style& style) {
   Style st = style;
   st.travel_high = true;  // a cube just stacked stands next to the next one to pick
@@ -21,7 +25,7 @@ std::vector<Phase> StackPlan(const TaskSpec& spec, const Style& style) {
            [](const Env& env) {
              return PlaceGoal{env.ObjectPose_W("cubeB").p + Eigen::Vector3d(0, 0, 0.025 + 0.02 + 0.004), 0.0};
            },
-           0.04, st);
+           0.04, st, 0.003, kStackLower);
   // Cube A must rest on B before the next step; otherwise pick it again.
   AddVerify(plan, "approach_cubeA", [](const Env& env) {
     const Pose A = env.ObjectPose_W("cubeA"), B = env.ObjectPose_W("cubeB");
