@@ -14,7 +14,7 @@ int RunTrain(const std::vector<std::string>& argv) {
   auto args = ParseArgs(argv,
                         {"data", "out", "backbone", "adapter", "rank", "alpha", "dropout", "steps", "batch", "lr",
                          "seed", "threads", "checkpoint_every", "eval_every", "hidden", "chunk", "max_demos",
-                         "instruction", "reset_object", "lr_schedule"},
+                         "instruction", "reset_object", "lr_schedule", "obs_mode", "cameras", "image_size"},
                         {"no_resume"});
   if (!args.ok()) {
     std::fprintf(stderr, "flare train: %s\n", args.status().ToString().c_str());
@@ -28,6 +28,9 @@ int RunTrain(const std::vector<std::string>& argv) {
   o.instruction = args->Get("instruction");
   o.reset_object = args->Get("reset_object");
   o.lr_schedule = args->Get("lr_schedule", "constant");
+  // rgb: a small CNN per camera + proprio (the data must hold images: `flare demos --images`).
+  o.model.obs_mode = args->Get("obs_mode", "low_dim");
+  for (absl::string_view c : absl::StrSplit(args->Get("cameras"), ',', absl::SkipEmpty())) o.model.cameras.emplace_back(c);
   o.resume = !args->Has("no_resume");
   struct IntOpt {
     const char* key;
@@ -36,7 +39,8 @@ int RunTrain(const std::vector<std::string>& argv) {
   for (IntOpt io : {IntOpt{"rank", &o.rank}, IntOpt{"steps", &o.steps}, IntOpt{"batch", &o.batch_size},
                     IntOpt{"threads", &o.num_threads}, IntOpt{"checkpoint_every", &o.checkpoint_every},
                     IntOpt{"eval_every", &o.eval_every}, IntOpt{"hidden", &o.model.hidden},
-                    IntOpt{"chunk", &o.model.chunk}, IntOpt{"max_demos", &o.max_demos}}) {
+                    IntOpt{"chunk", &o.model.chunk}, IntOpt{"max_demos", &o.max_demos},
+                    IntOpt{"image_size", &o.model.image_size}}) {
     auto v = args->GetInt(io.key, *io.out);
     if (!v.ok()) {
       std::fprintf(stderr, "flare train: %s\n", v.status().ToString().c_str());
@@ -58,6 +62,10 @@ int RunTrain(const std::vector<std::string>& argv) {
   o.lr = *lr;
   o.alpha = *alpha;
   o.lora_dropout = *dropout;
+  if (o.model.obs_mode != "low_dim" && o.model.obs_mode != "rgb") {
+    std::fprintf(stderr, "flare train: --obs_mode must be low_dim or rgb\n");
+    return 2;
+  }
   if (o.data_paths.empty() || o.out_dir.empty()) {
     std::fprintf(stderr, "flare train: --data A.hdf5[,B.hdf5] and --out DIR are required\n");
     return 2;
@@ -84,6 +92,7 @@ int RunTrain(const std::vector<std::string>& argv) {
 
 const CommandRegistrar kReg("train",
                             "train --data A.hdf5[,B.hdf5] --out DIR [--backbone DIR --adapter NAME --rank R] [--steps N] [--lr R --lr_schedule constant|cosine]\n"
+                            "                                 [--obs_mode low_dim|rgb --cameras A,B --image_size 84]\n"
                             "                                 train the policy backbone, or a LoRA adapter on a frozen backbone",
                             &RunTrain);
 

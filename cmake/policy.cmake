@@ -17,7 +17,8 @@ set_tests_properties(policy_peft_py_test PROPERTIES ENVIRONMENT "FLARE_BIN=${CMA
 # headers; the public headers (policy.h, trainer.h, runner.h, batcher.h, features.h) do not.
 find_package(Torch REQUIRED)
 add_library(flare_policy STATIC core/policy/features.cc core/policy/vla_net.cc core/policy/policy.cc
-  core/policy/batcher.cc core/policy/trainer.cc core/policy/runner.cc core/policy/torchscript_model.cc)
+  core/policy/batcher.cc core/policy/trainer.cc core/policy/runner.cc core/policy/torchscript_model.cc
+  core/policy/rgb_obs.cc)
 target_link_libraries(flare_policy PUBLIC flare_policy_io flare_data flare_common ${TORCH_LIBRARIES}
   absl::synchronization absl::str_format)
 
@@ -28,6 +29,7 @@ flare_test(policy_features_test flare_policy)
 flare_test(policy_lora_test flare_policy)
 flare_test(policy_runtime_test flare_policy)
 flare_test(policy_torchscript_test flare_policy)
+flare_test(policy_rgb_test flare_policy)
 
 # flare-policy: the thin gRPC front end and its binary.
 add_library(flare_policy_service STATIC services/policy/policy_service.cc services/common/status_map.cc)

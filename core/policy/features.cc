@@ -4,6 +4,7 @@
 #include <cmath>
 
 #include "absl/strings/str_cat.h"
+#include "core/policy/rgb_obs.h"
 #include "nlohmann/json.hpp"
 
 namespace flare::policy {
@@ -39,10 +40,15 @@ absl::StatusOr<ModelConfig> ParseModelConfig(const std::string& json_text, const
     *out = j[key].get<int>();
     return absl::OkStatus();
   };
-  if (!j.contains("obs_mode") || j["obs_mode"] != "low_dim") return bad("obs_mode must be \"low_dim\"");
+  if (!j.contains("obs_mode") || (j["obs_mode"] != "low_dim" && j["obs_mode"] != "rgb")) {
+    return bad("obs_mode must be \"low_dim\" or \"rgb\"");
+  }
+  c.obs_mode = j["obs_mode"].get<std::string>();
+  if (auto s = ParseRgbConfig(json_text, source, &c); !s.ok()) return s;
   if (!j.contains("head") || j["head"] != "regression") return bad("head must be \"regression\"");
   for (auto [key, lo, hi, out] : std::vector<std::tuple<const char*, int, int, int*>>{
-           {"max_objects", 1, 16, &c.max_objects}, {"hidden", 8, 4096, &c.hidden}, {"lang_dim", 8, 1024, &c.lang_dim},
+           {"max_objects", c.obs_mode == "rgb" ? 0 : 1, c.obs_mode == "rgb" ? 0 : 16, &c.max_objects},  // rgb: 0
+           {"hidden", 8, 4096, &c.hidden}, {"lang_dim", 8, 1024, &c.lang_dim},
            {"lang_heads", 1, 64, &c.lang_heads}, {"lang_layers", 1, 8, &c.lang_layers},
            {"vocab_size", 4, 1 << 20, &c.vocab_size}, {"max_tokens", 2, 256, &c.max_tokens},
            {"chunk", 1, 128, &c.chunk}, {"action_dim", 7, 7, &c.action_dim}}) {
@@ -80,6 +86,10 @@ std::string ModelConfigToJson(const ModelConfig& c) {
             {"normalization",
              {{"obs_mean", c.norm.obs_mean}, {"obs_std", c.norm.obs_std},
               {"act_mean", c.norm.act_mean}, {"act_std", c.norm.act_std}}}};
+  if (c.obs_mode == "rgb") {
+    j["cameras"] = c.cameras;
+    j["image_size"] = c.image_size;
+  }
   return j.dump(1) + "\n";
 }
 

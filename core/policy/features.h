@@ -23,8 +23,11 @@ struct Normalizer {
 };
 
 struct ModelConfig {
-  std::string obs_mode = "low_dim";  // only low_dim is implemented
-  int max_objects = 4;               // object slots (7-D pose each); unused slots are zero
+  std::string obs_mode = "low_dim";  // "low_dim" (proprio + object poses) or "rgb" (cameras + proprio)
+  int max_objects = 4;               // object slots (7-D pose each); unused slots are zero; 0 in rgb mode
+  // rgb mode: the cameras (robomimic image keys), in the order their encoders run, and their square size.
+  std::vector<std::string> cameras;
+  int image_size = 84;
   int hidden = 256;                  // obs encoder, trunk and head width
   int lang_dim = 64;                 // instruction transformer width
   int lang_heads = 4;

@@ -8,6 +8,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/synchronization/mutex.h"
 #include "core/policy/adapter.h"
+#include "core/policy/rgb_obs.h"
 #include "core/policy/safetensors.h"
 #include "core/policy/torchscript_model.h"
 #include "core/policy/vla_net.h"
@@ -213,6 +214,8 @@ std::vector<absl::StatusOr<InferResult>> Policy::InferBatch(const std::vector<In
   std::vector<std::vector<float>> feats;
   std::vector<std::shared_ptr<const Entry>> entries;
   std::vector<std::string> instructions;
+  const bool rgb = !impl_->ts && c.obs_mode == "rgb";
+  std::vector<uint8_t> pixels;  // rgb: [rows, cameras, S, S, 3]
   for (size_t i = 0; i < requests.size(); ++i) {
     const InferRequest& r = requests[i];
     std::shared_ptr<const Entry> entry;
@@ -227,10 +230,20 @@ std::vector<absl::StatusOr<InferResult>> Policy::InferBatch(const std::vector<In
       }
       entry = it->second;
     }
-    auto f = impl_->ts ? impl_->ts->Features(r.low_dim) : LowDimFeatures(r.low_dim, c.max_objects);
+    auto f = impl_->ts ? impl_->ts->Features(r.low_dim)
+             : rgb     ? ProprioFeatures(r.low_dim)
+                       : LowDimFeatures(r.low_dim, c.max_objects);
     if (!f.ok()) {
       results[i] = f.status();
       continue;
+    }
+    if (rgb) {
+      std::vector<uint8_t> row;
+      if (auto s = AppendCameraImages(r.images, c, &row); !s.ok()) {
+        results[i] = s;
+        continue;
+      }
+      pixels.insert(pixels.end(), row.begin(), row.end());
     }
     rows.push_back(static_cast<int>(i));
     feats.push_back(std::move(*f));
@@ -284,7 +297,8 @@ std::vector<absl::StatusOr<InferResult>> Policy::InferBatch(const std::vector<In
     torch::Tensor y;
     {
       absl::ReaderMutexLock l(&impl_->net_mu);
-      y = impl_->net->Forward(x, lang, adapter_rows, false);
+      const torch::Tensor images = rgb ? internal::ImagesToTensor(pixels.data(), n, c) : torch::Tensor();
+      y = impl_->net->Forward(x, images, lang, adapter_rows, false);
     }
     y = (y * impl_->act_std + impl_->act_mean).clamp(-1.0, 1.0).contiguous();
     const double dt = NowS() - t0;
@@ -334,6 +348,7 @@ void Policy::Unmerge() {
 const ModelConfig& Policy::config() const { return impl_->ts ? impl_->ts->spec().model : impl_->net->config(); }
 std::vector<std::string> Policy::RequiredLowDimKeys() const {
   if (impl_->ts) return impl_->ts->RequiredLowDimKeys();
+  if (config().obs_mode == "rgb") return {"robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos"};
   return {"robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object"};
 }
 bool Policy::is_torchscript() const { return impl_->ts != nullptr; }

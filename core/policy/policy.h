@@ -17,6 +17,7 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "core/policy/features.h"
+#include "core/sim/types.h"
 
 namespace flare::policy {
 
@@ -46,6 +47,8 @@ struct InferRequest {
   std::map<std::string, std::vector<double>> low_dim;
   // Language conditioning; empty uses the adapter's own instruction (its metadata).
   std::string instruction;
+  // rgb models: one image per config().cameras entry, image_size x image_size (ignored otherwise).
+  std::map<std::string, sim::Image> images;
 };
 
 struct InferResult {
@@ -85,7 +88,8 @@ class Policy {
   absl::StatusOr<AdapterInfo> GetAdapter(const std::string& adapter_id) const;
 
   // One forward pass for all requests. Each row's status is separate: INVALID_ARGUMENT for a missing
-  // key, a wrong size or a non-finite value; NOT_FOUND for an unknown adapter. Valid rows still run.
+  // key, a wrong size or a non-finite value (and, for an rgb model, a missing camera image or one of
+  // another size); NOT_FOUND for an unknown adapter. Valid rows still run.
   std::vector<absl::StatusOr<InferResult>> InferBatch(const std::vector<InferRequest>& requests);
   absl::StatusOr<InferResult> Infer(const InferRequest& request);
 

@@ -30,6 +30,7 @@ absl::StatusOr<sim::Action> PolicyRunner::Act(const sim::Observation& obs) {
     InferRequest r;
     r.adapter_id = adapter_id_;
     r.low_dim = obs.low_dim;
+    if (policy_->config().obs_mode == "rgb") r.images = obs.images;
     r.instruction = instruction_;
     const double t0 = NowS();
     auto res = policy_->Infer(r);
@@ -71,7 +72,11 @@ absl::StatusOr<RolloutReport> RunRollouts(Policy* policy, const sim::TaskSpec& s
   absl::Status first_error;
   const double t0 = NowS();
   auto worker = [&]() {
-    auto env = sim::Env::Create(spec);
+    // An rgb model sees the cameras at its own size every step.
+    const bool rgb = policy->config().obs_mode == "rgb";
+    sim::EnvOptions env_options;
+    if (rgb) env_options.image_width_px = env_options.image_height_px = policy->config().image_size;
+    auto env = sim::Env::Create(spec, env_options);
     if (!env.ok()) {
       std::lock_guard<std::mutex> l(mu);
       first_error = env.status();
@@ -92,7 +97,7 @@ absl::StatusOr<RolloutReport> RunRollouts(Policy* policy, const sim::TaskSpec& s
         trace.open(absl::StrFormat("%s/%s_%s_seed%llu.csv", o.trace_dir, spec.id, o.adapter_id, (unsigned long long)seed));
       }
       for (int t = 0; st.ok() && t < spec.horizon_steps; ++t) {
-        sim::Observation obs = (*env)->Observe(record);
+        sim::Observation obs = (*env)->Observe(record || rgb);
         if (record) {
           auto tile = data::TileSideBySide(obs.images.at("agentview_image"), obs.images.at("robot0_eye_in_hand_image"));
           if (!tile.ok()) { st = tile.status(); break; }

@@ -11,6 +11,7 @@
 #include "absl/strings/str_cat.h"
 #include "core/data/hdf5_writer.h"
 #include "core/policy/adapter.h"
+#include "core/policy/rgb_obs.h"
 #include "core/policy/safetensors.h"
 #include "core/policy/vla_net.h"
 #include "core/sim/task_spec.h"
@@ -36,6 +37,7 @@ struct Split {
   std::vector<int> task;       // [steps]: index into instructions
   std::vector<int64_t> samples;
   int demos = 0;
+  std::vector<uint8_t> images;  // rgb mode: [steps, cameras, S, S, 3]
 };
 
 struct Data {
@@ -44,7 +46,7 @@ struct Data {
   std::vector<std::string> task_ids;
 };
 
-absl::Status LoadData(const TrainOptions& o, int max_objects, Data* d) {
+absl::Status LoadData(const TrainOptions& o, const ModelConfig& config, Data* d) {
   if (o.data_paths.empty()) return absl::InvalidArgumentError("no --data files");
   for (const std::string& path : o.data_paths) {
     auto reader = data::DatasetReader::Open(path);
@@ -80,8 +82,15 @@ absl::Status LoadData(const TrainOptions& o, int max_objects, Data* d) {
       const int64_t start = static_cast<int64_t>(s.mask.size());
       const int64_t n = static_cast<int64_t>(rec->actions.size());
       for (int64_t t = 0; t < n; ++t) {
-        auto f = LowDimFeatures(rec->observations[t].low_dim, max_objects);
+        const sim::Observation& obs = rec->observations[t];
+        auto f = config.obs_mode == "rgb" ? ProprioFeatures(obs.low_dim) : LowDimFeatures(obs.low_dim, config.max_objects);
         if (!f.ok()) return absl::InvalidArgumentError(absl::StrCat(path, " ", names[i], " step ", t, ": ", f.status().message()));
+        if (config.obs_mode == "rgb") {
+          if (auto st = AppendCameraImages(obs.images, config, &s.images); !st.ok()) {
+            return absl::InvalidArgumentError(absl::StrCat(path, " ", names[i], " step ", t, ": ", st.message(),
+                                                           " (record the data with `flare demos --images`)"));
+          }
+        }
         s.feats.insert(s.feats.end(), f->begin(), f->end());
         for (double a : rec->actions[t]) s.actions.push_back(static_cast<float>(a));
         const int m = rec->train_mask.empty() ? 1 : rec->train_mask[t];
@@ -127,7 +136,19 @@ Normalizer ComputeNormalizer(const Split& s, int F, int A) {
 
 struct Batch {
   torch::Tensor x, y, w, task;
+  torch::Tensor img;  // rgb mode: [B, cameras, 3, S, S]; undefined in low_dim mode
 };
+
+// rgb mode: the batch's camera images (BatchImages(...).defined() only when the split holds images).
+torch::Tensor BatchImages(const Split& s, const std::vector<int64_t>& idx, const ModelConfig& c) {
+  if (s.images.empty()) return torch::Tensor();
+  const size_t per_step = c.cameras.size() * c.image_size * c.image_size * 3;
+  std::vector<uint8_t> pixels(idx.size() * per_step);
+  for (size_t b = 0; b < idx.size(); ++b) {
+    std::copy_n(s.images.begin() + idx[b] * per_step, per_step, pixels.begin() + b * per_step);
+  }
+  return internal::ImagesToTensor(pixels.data(), static_cast<int64_t>(idx.size()), c);
+}
 
 Batch MakeBatch(const Split& s, const std::vector<int64_t>& idx, int F, int K, int A, const torch::Tensor& obs_mean,
                 const torch::Tensor& obs_std, const torch::Tensor& act_mean, const torch::Tensor& act_std) {
@@ -182,7 +203,8 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
       config = *c;
     }
     Data data;
-    if (auto s = LoadData(o, config.max_objects, &data); !s.ok()) return s;
+    if (auto s = PrepareRgbConfig(&config); !s.ok()) return s;
+    if (auto s = LoadData(o, config, &data); !s.ok()) return s;
     const int F = config.FeatureDim(), K = config.chunk, A = config.action_dim;
     if (!adapter_mode) config.norm = ComputeNormalizer(data.train, F, A);
     torch::manual_seed(o.seed);
@@ -256,7 +278,7 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
     auto loss_of = [&](const Batch& b, bool training) {
       torch::Tensor lang_all = net->EncodeInstruction(tokens);
       torch::Tensor lang = lang_all.index_select(0, b.task);
-      torch::Tensor pred = net->Forward(b.x, lang, rows, training);
+      torch::Tensor pred = net->Forward(b.x, b.img, lang, rows, training);
       return ((pred - b.y).abs() * b.w).sum() / b.w.sum().clamp_min(1.0);
     };
     auto valid_loss = [&]() {
@@ -269,6 +291,7 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
         std::vector<int64_t> idx;
         for (int64_t i = i0; i < std::min(n, i0 + 1024); ++i) idx.push_back(vs[i * vs.size() / n]);
         Batch b = MakeBatch(data.valid, idx, F, K, A, obs_mean, obs_std, act_mean, act_std);
+        b.img = BatchImages(data.valid, idx, config);
         total += loss_of(b, false).item<double>() * idx.size();
         count += idx.size();
       }
@@ -316,6 +339,7 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
       std::vector<int64_t> idx(o.batch_size);
       for (auto& i : idx) i = ts[pick(rng)];
       Batch b = MakeBatch(data.train, idx, F, K, A, obs_mean, obs_std, act_mean, act_std);
+      b.img = BatchImages(data.train, idx, config);
       // The rate depends on the step alone, so a resumed run follows the same schedule.
       const double lr_now = o.lr_schedule == "cosine" ? o.lr * 0.5 * (1.0 + std::cos(M_PI * step / o.steps)) : o.lr;
       for (auto& group : optimizer.param_groups()) {

@@ -41,6 +41,13 @@ void VlaNet::AddLinear(const std::string& module, int64_t in, int64_t out) {
   params_[module + ".bias"] = (torch::rand({out}) * 2 - 1) * bound;
 }
 
+void VlaNet::AddConv(const std::string& module, int64_t in, int64_t out, int64_t kernel) {
+  // PyTorch's nn.Conv2d initialisation: U(-1/sqrt(fan_in), 1/sqrt(fan_in)).
+  const double bound = 1.0 / std::sqrt(static_cast<double>(in * kernel * kernel));
+  params_[module + ".weight"] = (torch::rand({out, in, kernel, kernel}) * 2 - 1) * bound;
+  params_[module + ".bias"] = (torch::rand({out}) * 2 - 1) * bound;
+}
+
 void VlaNet::AddLayerNorm(const std::string& module, int64_t dim) {
   params_[module + ".weight"] = torch::ones({dim});
   params_[module + ".bias"] = torch::zeros({dim});
@@ -49,7 +56,15 @@ void VlaNet::AddLayerNorm(const std::string& module, int64_t dim) {
 VlaNet::VlaNet(const ModelConfig& c) : config_(c) {
   torch::NoGradGuard no_grad;
   const int64_t H = c.hidden, D = c.lang_dim;
-  AddLinear("obs_enc.fc0", c.FeatureDim(), H);
+  const int64_t n_cam = c.obs_mode == "rgb" ? static_cast<int64_t>(c.cameras.size()) : 0;
+  for (const std::string& cam : n_cam ? c.cameras : std::vector<std::string>()) {
+    const std::string p = absl::StrCat("rgb.", cam, ".");
+    AddConv(p + "conv0", 3, 16, 5);
+    AddConv(p + "conv1", 16, 32, 3);
+    AddConv(p + "conv2", 32, 32, 3);
+    AddLinear(p + "fc", 64, kImageFeaturesPerCamera);
+  }
+  AddLinear("obs_enc.fc0", c.FeatureDim() + n_cam * kImageFeaturesPerCamera, H);
   AddLinear("obs_enc.fc1", H, H);
   params_["lang.embed.weight"] = torch::randn({c.vocab_size, D}) * 0.02;
   params_["lang.pos.weight"] = torch::randn({c.max_tokens, D}) * 0.02;
@@ -126,10 +141,46 @@ torch::Tensor VlaNet::EncodeInstruction(const torch::Tensor& tokens) const {
   return torch::matmul(pooled, P("lang.out.weight").t()) + P("lang.out.bias");
 }
 
+torch::Tensor VlaNet::EncodeImages(const torch::Tensor& images) const {
+  const int64_t B = images.size(0);
+  auto P = [&](const std::string& n) -> const torch::Tensor& { return params_.at(n); };
+  std::vector<torch::Tensor> out;
+  for (size_t i = 0; i < config_.cameras.size(); ++i) {
+    const std::string p = absl::StrCat("rgb.", config_.cameras[i], ".");
+    torch::Tensor x = images.select(1, static_cast<int64_t>(i)) - 0.5;  // [B, 3, S, S]
+    x = torch::relu(torch::conv2d(x, P(p + "conv0.weight"), P(p + "conv0.bias"), 2));
+    x = torch::relu(torch::conv2d(x, P(p + "conv1.weight"), P(p + "conv1.bias"), 2));
+    x = torch::conv2d(x, P(p + "conv2.weight"), P(p + "conv2.bias"), 1);
+    // Spatial softmax: each channel's attention over the image, as its expected (x, y) in [-1, 1].
+    const int64_t Ch = x.size(1), h = x.size(2), w = x.size(3);
+    torch::Tensor att = torch::softmax(x.reshape({B, Ch, h * w}), -1);
+    torch::Tensor gx = torch::linspace(-1, 1, w).repeat({h});
+    torch::Tensor gy = torch::linspace(-1, 1, h).repeat_interleave(w);
+    torch::Tensor keypoints = torch::cat({(att * gx).sum(-1), (att * gy).sum(-1)}, 1);  // [B, 2 Ch]
+    out.push_back(torch::gelu(torch::addmm(P(p + "fc.bias"), keypoints, P(p + "fc.weight").t())));
+  }
+  return torch::cat(out, 1);
+}
+
+torch::Tensor ImagesToTensor(const uint8_t* pixels, int64_t rows, const ModelConfig& c) {
+  const int64_t C = static_cast<int64_t>(c.cameras.size()), S = c.image_size;
+  return torch::from_blob(const_cast<uint8_t*>(pixels), {rows, C, S, S, 3}, torch::kByte)
+             .permute({0, 1, 4, 2, 3})
+             .to(torch::kFloat)
+             .div_(255.0)
+             .contiguous();
+}
+
 torch::Tensor VlaNet::Forward(const torch::Tensor& features_n, const torch::Tensor& lang,
                               const std::vector<AdapterRows>& adapters, bool training) const {
+  return Forward(features_n, torch::Tensor(), lang, adapters, training);
+}
+
+torch::Tensor VlaNet::Forward(const torch::Tensor& features_n, const torch::Tensor& images, const torch::Tensor& lang,
+                              const std::vector<AdapterRows>& adapters, bool training) const {
   const std::vector<AdapterRows> none;
-  torch::Tensor o = torch::gelu(Linear("obs_enc.fc0", features_n, none, training));
+  torch::Tensor obs = images.defined() ? torch::cat({features_n, EncodeImages(images)}, 1) : features_n;
+  torch::Tensor o = torch::gelu(Linear("obs_enc.fc0", obs, none, training));
   o = torch::gelu(Linear("obs_enc.fc1", o, none, training));
   torch::Tensor h = torch::gelu(Linear("trunk.fc0", torch::cat({o, lang}, 1), adapters, training));
   h = h + torch::gelu(Linear("trunk.fc1", h, adapters, training));

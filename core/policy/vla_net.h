@@ -63,6 +63,15 @@ class VlaNet {
   // Normalised features [B, F] and instruction embeddings [B, H] -> normalised action chunk [B, K * 7].
   torch::Tensor Forward(const torch::Tensor& features_n, const torch::Tensor& lang,
                         const std::vector<AdapterRows>& adapters, bool training) const;
+  // rgb mode: also the cameras' images [B, C, 3, S, S] float in [0, 1] (ImagesToTensor), whose
+  // encodings join the proprio features before obs_enc.fc0. Undefined images: low_dim mode.
+  torch::Tensor Forward(const torch::Tensor& features_n, const torch::Tensor& images, const torch::Tensor& lang,
+                        const std::vector<AdapterRows>& adapters, bool training) const;
+  // Per camera c: rgb.<c>.conv0 (3 -> 16, 5x5, stride 2), conv1 (16 -> 32, 3x3, stride 2), conv2
+  // (32 -> 32, 3x3), ReLU, a spatial softmax (32 expected (x, y) keypoints), rgb.<c>.fc (64 -> 64),
+  // GELU: [B, C, 3, S, S] -> [B, 64 C].
+  torch::Tensor EncodeImages(const torch::Tensor& images) const;
+  static constexpr int kImageFeaturesPerCamera = 64;
 
   // Folds an adapter into copies of the adapted weights (the base weights stay untouched, so Unmerge
   // is exact). While merged, a batch whose only group is that adapter over all rows uses the merged
@@ -79,6 +88,7 @@ class VlaNet {
   torch::Tensor Linear(const std::string& module, const torch::Tensor& x, const std::vector<AdapterRows>& adapters,
                        bool training) const;
   void AddLinear(const std::string& module, int64_t in, int64_t out);
+  void AddConv(const std::string& module, int64_t in, int64_t out, int64_t kernel);
   void AddLayerNorm(const std::string& module, int64_t dim);
 
   ModelConfig config_;
@@ -93,6 +103,10 @@ LoraAdapter ToLoraAdapter(const TorchAdapter& adapter, const LoraConfig& config)
 // A fresh trainable adapter on `targets`: A Kaiming-uniform (as PEFT), B zero, both requiring grad.
 TorchAdapter NewTrainableAdapter(const VlaNet& net, const std::vector<std::string>& targets, int r, double alpha,
                                  double dropout);
+
+// `rows` samples of config.cameras images, stored [rows, C, S, S, 3] uint8 (AppendCameraImages'
+// layout) -> [rows, C, 3, S, S] float in [0, 1].
+torch::Tensor ImagesToTensor(const uint8_t* pixels, int64_t rows, const ModelConfig& config);
 
 // Tensor <-> RawTensor (float32).
 RawTensor ToRaw(const torch::Tensor& t);

@@ -113,6 +113,14 @@ absl::Status PolicyServiceImpl::DoInfer(const v1::InferRequest& request, v1::Inf
   for (const auto& [key, list] : request.observation().low_dim()) {
     r.low_dim[key].assign(list.values().begin(), list.values().end());
   }
+  if (policy_->config().obs_mode == "rgb") {
+    for (const auto& named : request.observation().images()) {
+      sim::Image& im = r.images[named.name()];
+      im.width_px = named.image().width_px();
+      im.height_px = named.image().height_px();
+      im.rgb.assign(named.image().rgb().begin(), named.image().rgb().end());
+    }
+  }
   auto result = batcher_->Infer(std::move(r));
   if (!result.ok()) return result.status();
   response->set_adapter_id(request.adapter_id());
@@ -201,6 +209,10 @@ grpc::Status PolicyServiceImpl::GetPolicyInfo(grpc::ServerContext*, const v1::Ge
   response->set_action_dim(c.action_dim);
   response->set_max_objects(c.max_objects);
   for (const std::string& k : policy_->RequiredLowDimKeys()) response->add_required_low_dim_keys(k);
+  if (c.obs_mode == "rgb") {
+    for (const std::string& cam : c.cameras) response->add_required_images(cam);
+    response->set_image_size_px(c.image_size);
+  }
   response->set_adapter_root(policy_->adapter_root());
   response->set_max_batch(batching_.max_batch);
   response->set_max_batch_delay_s(absl::ToDoubleSeconds(batching_.max_delay));
