@@ -108,7 +108,7 @@ endfunction()
 # ---- later subsystems: one cmake/<name>.cmake each, which may append to FLARE_CLI_SOURCES/LIBS --
 set(FLARE_CLI_SOURCES cli/main.cc cli/demos.cc cli/bench.cc cli/bench_grpc.cc)
 set(FLARE_CLI_LIBS flare_sim flare_data flare_sim_service)
-foreach(m security augment policy arbiter orchestrator deploy)
+foreach(m security augment policy arbiter orchestrator deploy reset)
   if(EXISTS ${CMAKE_SOURCE_DIR}/cmake/${m}.cmake)
     include(${CMAKE_SOURCE_DIR}/cmake/${m}.cmake)
   endif()

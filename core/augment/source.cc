@@ -128,6 +128,13 @@ absl::StatusOr<SourceSet> LoadSource(const std::string& path, const std::string&
     return absl::Status(spec.status().code(), absl::StrCat("source ", path, " (env_name '", env_name,
                                                            "'): ", spec.status().message()));
   }
+  // A reset skill's demos carry the skill and its failure assets in env_kwargs: generation then
+  // runs in the skill's own environment (failure scenes, the skill's success condition).
+  if (!reader->EnvArgs().env_kwargs_json.empty()) {
+    auto reset_spec = sim::ApplyEnvKwargs(*spec, reader->EnvArgs().env_kwargs_json, absl::StrCat("source ", path));
+    if (!reset_spec.ok()) return reset_spec.status();
+    spec = *std::move(reset_spec);
+  }
   if (spec->subtasks.empty()) {
     return absl::InvalidArgumentError(absl::StrCat("task ", id, " defines no subtasks"));
   }

@@ -15,6 +15,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "core/sim/failure_scene.h"
 #include "core/sim/model_builder.h"
 #include "core/sim/osc.h"
 #include "core/sim/renderer.h"
@@ -245,6 +246,21 @@ absl::StatusOr<std::unique_ptr<Env>> Env::Create(const TaskSpec& spec, const Env
   }
   const int lid = id(mjOBJ_JOINT, "coffee_lid_hinge");
   impl->lid_qpos = lid >= 0 ? mm->jnt_qposadr[lid] : -1;
+  for (size_t i = 0; i < spec.failure_assets.size(); ++i) {
+    const FailureAsset& a = spec.failure_assets[i];
+    for (const auto& o : a.objects) {
+      if (!impl->body_of.count(o.name)) {
+        return absl::InvalidArgumentError(absl::StrCat("failure asset ", i, " (", a.skill, "): member '", o.name,
+                                                       "' is not an object of task ", spec.id));
+      }
+    }
+    for (const auto& [joint, q] : a.joints_rad) {
+      if (joint != "coffee_lid_hinge" || lid < 0) {
+        return absl::InvalidArgumentError(absl::StrCat("failure asset ", i, " (", a.skill, "): unknown joint '", joint,
+                                                       "' (only coffee_lid_hinge, on coffee tasks)"));
+      }
+    }
+  }
   impl->osc = std::make_unique<OscController>(mm, impl->site_id, impl->arm_dofs, impl->arm_qpos, impl->arm_act,
                                               kPandaQ0_rad);
   auto env = std::unique_ptr<Env>(new Env(std::move(impl)));
@@ -254,6 +270,36 @@ absl::StatusOr<std::unique_ptr<Env>> Env::Create(const TaskSpec& spec, const Env
 
 absl::Status Env::Reset(uint64_t seed) {
   Impl& s = *impl_;
+  if (!s.spec.reset_skill.empty()) {
+    if (s.spec.failure_assets.empty()) {
+      return absl::FailedPreconditionError(absl::StrCat("reset skill ", s.spec.reset_skill, " of task ", s.spec.id,
+                                                        " has no failure assets to build scenes from"));
+    }
+    std::mt19937_64 rng(seed * 0xA24BAED4963EE407ULL + 99);
+    for (int draw = 0; draw < 20; ++draw) {
+      const FailureAsset& asset = s.spec.failure_assets[rng() % s.spec.failure_assets.size()];
+      auto layout = SampleFailureLayout(s.spec, s.built.objects, asset, rng);
+      if (!layout.ok()) return layout.status();
+      RETURN_IF_ERROR(ResetToLayout(seed, *layout));
+      // A group that rested on the robot (say) collapses here: let it, and keep only scenes that
+      // are still failures after 1 s, i.e. the skill's predicates hold and its condition does not.
+      try {
+        s.PhysicsSteps(500);
+      } catch (const std::exception& e) {
+        return absl::InternalError(e.what());
+      }
+      s.d->time = 0;
+      for (const auto& o : s.built.objects) s.initial_pose[o.name] = s.ObjectPose_W(o.name);
+      const ResetSkill* skill = FindResetSkill(s.spec, s.spec.reset_skill);
+      const auto preds = OodPredicates();
+      bool failing = skill == nullptr || skill->ood_predicates.empty();
+      for (const auto& p : skill ? skill->ood_predicates : std::vector<std::string>{})
+        failing = failing || (preds.count(p) && preds.at(p));
+      if (failing && !ResetSkillSuccess()) return absl::OkStatus();
+    }
+    return absl::FailedPreconditionError(absl::StrCat("the failure assets of ", s.spec.reset_skill, " (task ", s.spec.id,
+                                                      ") settle into scenes that are no failure of the skill (20 draws)"));
+  }
   mjModel* m = s.m.get();
   mjData* d = s.d.get();
   std::mt19937_64 rng(seed * 0x9E3779B97F4A7C15ULL + 12345);
@@ -302,6 +348,54 @@ absl::Status Env::Reset(uint64_t seed) {
   s.SetGripperCommand(-1.0);
   // Let objects settle onto the table while the arm holds its pose.
   s.PhysicsSteps(100);
+  d->time = 0;
+  s.step_count = 0;
+  s.initial_pose.clear();
+  for (const auto& o : s.built.objects) s.initial_pose[o.name] = s.ObjectPose_W(o.name);
+  return absl::OkStatus();
+}
+
+absl::Status Env::ResetToLayout(uint64_t seed, const SceneLayout& layout) {
+  Impl& s = *impl_;
+  mjModel* m = s.m.get();
+  mjData* d = s.d.get();
+  for (const auto& [name, X] : layout.X_WO) {
+    if (!s.body_of.count(name)) return absl::InvalidArgumentError(absl::StrCat("layout names unknown object '", name, "'"));
+    if (!X.p.allFinite() || !X.q.coeffs().allFinite() || X.q.norm() < 0.5) {
+      return absl::InvalidArgumentError(absl::StrCat("layout pose of '", name, "' is not a finite pose"));
+    }
+  }
+  for (const auto& o : s.built.objects) {
+    if (!layout.X_WO.count(o.name)) return absl::InvalidArgumentError(absl::StrCat("layout lacks object '", o.name, "'"));
+  }
+  for (const auto& [joint, q] : layout.joints_rad) {
+    if (joint != "coffee_lid_hinge" || s.lid_qpos < 0) {
+      return absl::InvalidArgumentError(absl::StrCat("layout names unknown joint '", joint, "'"));
+    }
+    if (!std::isfinite(q)) return absl::InvalidArgumentError(absl::StrCat("layout joint '", joint, "' is not finite"));
+  }
+  std::mt19937_64 rng(seed * 0x9E3779B97F4A7C15ULL + 12345);
+  std::normal_distribution<double> noise(0.0, 0.02);
+  mj_resetData(m, d);
+  for (int i = 0; i < 7; ++i) {
+    const int j = m->dof_jntid[s.arm_dofs[i]];
+    d->qpos[s.arm_qpos[i]] = std::clamp(kPandaQ0_rad[i] + noise(rng), m->jnt_range[2 * j], m->jnt_range[2 * j + 1]);
+  }
+  for (int k = 0; k < 2; ++k) d->qpos[s.finger_qpos[k]] = kFingerMaxOpening_m;
+  if (s.lid_qpos >= 0) {
+    auto it = layout.joints_rad.find("coffee_lid_hinge");
+    d->qpos[s.lid_qpos] = it != layout.joints_rad.end() ? std::clamp(it->second, 0.0, 2.0 * M_PI / 3.0) : 2.0 * M_PI / 3.0;
+  }
+  for (const auto& [name, X] : layout.X_WO) s.SetFreePose(name, X);
+  mj_forward(m, d);
+  s.osc->SetGoal(s.osc->SitePose_W(d));
+  s.drop_steps_remaining = 0;
+  s.SetGripperCommand(-1.0);
+  try {
+    s.PhysicsSteps(100);
+  } catch (const std::exception& e) {
+    return absl::InternalError(e.what());
+  }
   d->time = 0;
   s.step_count = 0;
   s.initial_pose.clear();
@@ -526,8 +620,25 @@ absl::Status Env::InjectFault(const Fault& fault) {
   return absl::OkStatus();
 }
 
-bool Env::Success() const { return TaskSuccess(impl_->spec.kind, *impl_); }
-std::map<std::string, int> Env::SubtaskSignals() const { return TaskSubtaskSignals(impl_->spec.kind, *impl_); }
+bool Env::Success() const {
+  return impl_->spec.reset_skill.empty() ? TaskSuccess(impl_->spec.kind, *impl_) : ResetSkillSuccess();
+}
+bool Env::ResetSkillSuccess() const {
+  if (impl_->spec.reset_skill.empty()) return false;
+  return flare::sim::ResetSkillSuccess(impl_->spec.kind, impl_->spec.reset_skill, *impl_);
+}
+std::map<std::string, int> Env::SubtaskSignals() const {
+  if (!impl_->spec.reset_skill.empty()) return ResetSkillSubtaskSignals(impl_->spec, *impl_);
+  return TaskSubtaskSignals(impl_->spec.kind, *impl_);
+}
+double Env::HorizontalRadius_m(const std::string& object) const {
+  const ObjectInfo* info = impl_->Info(object);
+  return info ? info->horizontal_radius_m : 0.0;
+}
+double Env::RestHeight_m(const std::string& object) const {
+  const ObjectInfo* info = impl_->Info(object);
+  return info ? info->rest_height_m : 0.0;
+}
 std::map<std::string, bool> Env::OodPredicates() const { return TaskOodPredicates(impl_->spec.kind, *impl_); }
 Pose Env::EefPose_W() const { return impl_->osc->SitePose_W(impl_->d.get()); }
 Pose Env::ObjectPose_W(const std::string& object) const { return impl_->ObjectPose_W(object); }
@@ -540,6 +651,7 @@ double Env::GripperOpening_m() const {
   return impl_->d->qpos[impl_->finger_qpos[0]] + impl_->d->qpos[impl_->finger_qpos[1]];
 }
 bool Env::IsGrasping(const std::string& object) const { return impl_->IsGrasping(object); }
+bool Env::InContact(const std::string& a, const std::string& b) const { return impl_->InContact(a, b); }
 double Env::LidAngle_rad() const { return impl_->LidAngle_rad(); }
 const TaskSpec& Env::spec() const { return impl_->spec; }
 const std::string& Env::model_xml() const { return impl_->built.xml; }

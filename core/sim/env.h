@@ -17,6 +17,13 @@
 
 namespace flare::sim {
 
+// A scene to start from: every free object's pose and internal joints (e.g. the coffee lid's
+// hinge, "coffee_lid_hinge"); see core/sim/failure_scene.h.
+struct SceneLayout {
+  std::map<std::string, Pose> X_WO;
+  std::map<std::string, double> joints_rad;
+};
+
 struct EnvOptions {
   int image_width_px = 84;
   int image_height_px = 84;
@@ -33,8 +40,14 @@ class Env {
   Env(const Env&) = delete;
   Env& operator=(const Env&) = delete;
 
-  // Samples a new initial scene for `seed` (joint noise, object placements) and settles it.
+  // Samples a new initial scene for `seed` (joint noise, object placements) and settles it. On a
+  // reset skill's environment (TaskSpec::reset_skill) the scene is a failure scene: one of the
+  // spec's failure assets placed at a random valid pose (FAILED_PRECONDITION without assets);
+  // a scene that already meets the skill's success condition once settled is drawn again.
   absl::Status Reset(uint64_t seed);
+  // Starts from `layout` (joint noise from `seed`) and settles it as Reset does. INVALID_ARGUMENT
+  // for a layout that misses an object, names an unknown object or joint, or is not finite.
+  absl::Status ResetToLayout(uint64_t seed, const SceneLayout& layout);
   // One 20 Hz control step (25 physics steps). INVALID_ARGUMENT on NaN/inf or |a| > 1 + 1e-6.
   absl::StatusOr<StepResult> Step(const Action& action);
 
@@ -65,7 +78,15 @@ class Env {
   std::vector<std::string> ObjectNames() const;
   double GripperOpening_m() const;
   bool IsGrasping(const std::string& object) const;
+  // Whether two free objects touch (any contact between their bodies).
+  bool InContact(const std::string& a, const std::string& b) const;
   double LidAngle_rad() const;  // coffee only; 0 elsewhere
+  // Placement facts of a free object (0 for an unknown one): the radius used for overlap
+  // rejection and the height of its frame above the table when resting upright.
+  double HorizontalRadius_m(const std::string& object) const;
+  double RestHeight_m(const std::string& object) const;
+  // The condition of the spec's reset skill (false on a task's own environment).
+  bool ResetSkillSuccess() const;
 
   const TaskSpec& spec() const;
   const std::string& model_xml() const;

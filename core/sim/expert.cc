@@ -307,6 +307,14 @@ absl::StatusOr<std::unique_ptr<ScriptedExpert>> ScriptedExpert::Create(const Tas
   std::mt19937_64 rng(seed * 0xD1B54A32D192ED03ULL + 7);
   const Style st = DrawStyle(rng);
   std::vector<Phase> plan;
+  if (!spec.reset_skill.empty()) {
+    plan = ResetPlan(spec, st);
+    if (plan.empty()) {
+      return absl::UnimplementedError(absl::StrCat("no scripted reset expert for skill '", spec.reset_skill, "' of task ",
+                                                   spec.id));
+    }
+    return std::unique_ptr<ScriptedExpert>(new PhaseExpert(std::move(plan), st.speed));
+  }
   switch (spec.kind) {
     case TaskKind::kStack:
     case TaskKind::kStackThree: plan = StackPlan(spec, st); break;

@@ -86,6 +86,8 @@ void AddPlace(std::vector<Phase>& plan, const std::string& object, std::function
 std::vector<Phase> StackPlan(const TaskSpec& spec, const Style& st);
 std::vector<Phase> CoffeePlan(const TaskSpec& spec, const Style& st);
 std::vector<Phase> ThreadingPlan(const Style& st);
+// The reset expert of spec.reset_skill (see expert_reset.cc); empty for a skill without one.
+std::vector<Phase> ResetPlan(const TaskSpec& spec, const Style& st);
 // ThreePieceAssembly has its own phase machine (retries need branches); see expert_assembly.cc.
 std::unique_ptr<ScriptedExpert> MakeThreePieceExpert(const Style& st);
 

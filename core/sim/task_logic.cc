@@ -62,6 +62,11 @@ double TiltFromUp_rad(const Pose& X_WB) {
   return std::acos(std::clamp(z.z(), -1.0, 1.0));
 }
 
+double AxisTiltFromVertical_rad(const Pose& X_WB) {
+  const double t = TiltFromUp_rad(X_WB);
+  return std::min(t, M_PI - t);
+}
+
 double BoxTiltFromFlat_rad(const Pose& X_WB) {
   const Eigen::Matrix3d R = X_WB.R();
   const double best = std::max({std::abs(R(2, 0)), std::abs(R(2, 1)), std::abs(R(2, 2))});
@@ -81,7 +86,7 @@ bool CoffeePodSeated(const SceneQuery& s) {
   const double floor_top_z = machine.p.z() + kCoffeeHolderFloorTop_m;
   const double lid_underside_z = machine.p.z() + kCoffeeLidUnderside_m;
   const double pod_bottom_z = pod.p.z() - kCoffeePodHalfHeight_m, pod_top_z = pod.p.z() + kCoffeePodHalfHeight_m;
-  return HorizontalDistance_m(pod.p, holder) <= 0.0052 && TiltFromUp_rad(pod) < 15 * kDeg &&
+  return HorizontalDistance_m(pod.p, holder) <= 0.0052 && AxisTiltFromVertical_rad(pod) < 15 * kDeg &&
          pod_bottom_z >= floor_top_z - kSeatTolerance_m && pod_top_z <= lid_underside_z + 0.001;
 }
 
@@ -94,6 +99,64 @@ bool TaskSuccess(TaskKind kind, const SceneQuery& s) {
     case TaskKind::kThreePieceAssembly: return ThreePieceSuccess(s);
   }
   return false;
+}
+
+bool InReach_W(const Eigen::Vector3d& p) {
+  return std::hypot(p.x() - kRobotBaseX_m, p.y()) <= kReachRadius_m && p.x() >= -0.30 && std::abs(p.x()) < 0.4 &&
+         std::abs(p.y()) < 0.4;
+}
+
+namespace {
+// Resting on the table top with the frame `rest_m` above it (soft contacts sink a few mm).
+bool RestsOnTable(const Pose& X, double rest_m, double tol_m = 0.006) {
+  return std::abs(X.p.z() - (kTableTop_m + rest_m)) < tol_m;
+}
+}  // namespace
+
+bool ResetSkillSuccess(TaskKind kind, const std::string& skill, const SceneQuery& s) {
+  auto free_and_reachable = [&](const std::string& obj) { return !s.IsGrasping(obj) && InReach_W(s.ObjectPose_W(obj).p); };
+  switch (kind) {
+    case TaskKind::kCoffee:
+      if (skill == "coffee_pod") {
+        const Pose pod = s.ObjectPose_W("coffee_pod");
+        return free_and_reachable("coffee_pod") && AxisTiltFromVertical_rad(pod) < 15 * kDeg &&
+               RestsOnTable(pod, kCoffeePodHalfHeight_m) && !s.InContact("coffee_pod", "coffee_machine");
+      }
+      if (skill == "coffee_machine_lid") return s.LidAngle_rad() > 100 * kDeg;
+      return false;
+    case TaskKind::kStackThree:
+      if (skill == "cubeC") {
+        const Pose c = s.ObjectPose_W("cubeC");
+        return free_and_reachable("cubeC") && BoxTiltFromFlat_rad(c) < 10 * kDeg && RestsOnTable(c, 0.02);
+      }
+      return false;
+    case TaskKind::kThreading:
+      if (skill == "tripod") {
+        const Pose t = s.ObjectPose_W("tripod");
+        return free_and_reachable("tripod") && TiltFromUp_rad(t) < 10 * kDeg && RestsOnTable(t, 0.0, 0.01);
+      }
+      return false;
+    case TaskKind::kThreePieceAssembly:
+      if (skill == "piece_1") {
+        const Pose p1 = s.ObjectPose_W("piece_1");
+        return free_and_reachable("piece_1") && TiltFromUp_rad(p1) < 10 * kDeg && RestsOnTable(p1, 0.017) &&
+               !s.InContact("piece_1", "base");
+      }
+      if (skill == "piece_2") {
+        const Pose p2 = s.ObjectPose_W("piece_2");
+        return free_and_reachable("piece_2") && TiltFromUp_rad(p2) < 10 * kDeg && RestsOnTable(p2, 0.06, 0.008) &&
+               !s.InContact("piece_2", "base") && !s.InContact("piece_2", "piece_1");
+      }
+      return false;
+    case TaskKind::kStack: return false;
+  }
+  return false;
+}
+
+std::map<std::string, int> ResetSkillSubtaskSignals(const TaskSpec& spec, const SceneQuery& s) {
+  const ResetSkill* skill = FindResetSkill(spec, spec.reset_skill);
+  if (skill == nullptr || skill->error_group.empty()) return {};
+  return {{"grasp", s.IsGrasping(skill->error_group[0])}};
 }
 
 std::map<std::string, int> TaskSubtaskSignals(TaskKind kind, const SceneQuery& s) {
@@ -128,7 +191,7 @@ std::map<std::string, bool> TaskOodPredicates(TaskKind kind, const SceneQuery& s
       const bool seated = CoffeePodSeated(s);
       const Eigen::Vector3d holder = CoffeeHolderCenter_W(machine);
       const bool near_holder = HorizontalDistance_m(pod.p, holder) < 0.05 && pod.p.z() > machine.p.z() + 0.12;
-      out["pod_toppled"] = !held && !near_holder && TiltFromUp_rad(pod) > 45 * kDeg;
+      out["pod_toppled"] = !held && !near_holder && AxisTiltFromVertical_rad(pod) > 45 * kDeg;
       out["pod_jammed"] = !held && near_holder && !seated;
       out["pod_off_table"] = !held && !near_holder && !OnTable(pod);
       out["lid_closed_on_unseated_pod"] = s.LidAngle_rad() < 60 * kDeg && !seated;

@@ -22,10 +22,31 @@ class SceneQuery {
 
 // Tilt of a body's z axis from world up, radians.
 double TiltFromUp_rad(const Pose& X_WB);
+// Tilt of a body's z axis from the vertical line, either way up (the pod is a plain cylinder, so it
+// stands on either end), radians in [0, pi/2].
+double AxisTiltFromVertical_rad(const Pose& X_WB);
 // Smallest tilt of any of a box's face normals from world up (0 when it rests flat on any face).
 double BoxTiltFromFlat_rad(const Pose& X_WB);
 
 bool TaskSuccess(TaskKind kind, const SceneQuery& scene);
+
+// Within the arm's reach for a top-down grasp: at most kReachRadius_m horizontally from the robot
+// base, not behind x = -0.30 m (under the arm), and on the table.
+inline constexpr double kReachRadius_m = 0.74;
+bool InReach_W(const Eigen::Vector3d& p_W);
+// Success of a reset skill (TaskSpec::reset_skills[].object), each in its own words:
+//   coffee_pod          the pod stands upright (< 15 deg) on the table, within reach, not held,
+//                       touching neither the machine nor the gripper's hold;
+//   coffee_machine_lid  the lid is open past 100 degrees;
+//   cubeC               the blue cube lies flat (< 10 deg) on the table, within reach, not held;
+//   tripod              the tripod stands upright (< 10 deg) on the table, within reach, not held;
+//   piece_1             the T-block stands upright on the table clear of the base, within reach, not held;
+//   piece_2             the U-block stands upright on the table touching neither the base nor the
+//                       T-block, within reach, not held.
+// False for a skill the kind does not have.
+bool ResetSkillSuccess(TaskKind kind, const std::string& skill, const SceneQuery& scene);
+// Termination signals of a reset skill's subtasks: "grasp" (its anchor is held).
+std::map<std::string, int> ResetSkillSubtaskSignals(const TaskSpec& spec, const SceneQuery& scene);
 std::map<std::string, int> TaskSubtaskSignals(TaskKind kind, const SceneQuery& scene);
 std::map<std::string, bool> TaskOodPredicates(TaskKind kind, const SceneQuery& scene);
 

@@ -126,6 +126,25 @@ absl::StatusOr<TaskSpec> ParseTaskSpec(const std::string& json_text, const std::
         skill.object = r.at("object").get<std::string>();
         skill.instruction = r.at("instruction").get<std::string>();
         for (const json& p : r.value("ood_predicates", json::array())) skill.ood_predicates.push_back(p.get<std::string>());
+        const std::string field = "reset_skills[" + skill.object + "]";
+        for (const json& g : r.value("error_group", json::array())) skill.error_group.push_back(g.get<std::string>());
+        if (skill.error_group.empty()) skill.error_group.push_back(skill.object);
+        for (const json& s : r.value("subtasks", json::array())) {
+          skill.subtasks.push_back({s.at("object").get<std::string>(), s.value("term_signal", std::string())});
+        }
+        if (skill.subtasks.empty()) {
+          skill.subtasks = {{skill.error_group[0], "grasp"}, {skill.error_group[0], ""}};
+        }
+        for (size_t i = 0; i + 1 < skill.subtasks.size(); ++i) {
+          if (skill.subtasks[i].term_signal.empty()) {
+            return FieldError(source, absl::StrCat(field, ".subtasks[", i, "].term_signal"),
+                              "only the last subtask may omit its termination signal");
+          }
+        }
+        skill.horizon_steps = r.value("horizon_steps", 300);
+        if (skill.horizon_steps < 1 || skill.horizon_steps > 100000) {
+          return FieldError(source, field + ".horizon_steps", "must be in [1, 100000]");
+        }
         spec.reset_skills.push_back(skill);
       }
     }
@@ -134,6 +153,66 @@ absl::StatusOr<TaskSpec> ParseTaskSpec(const std::string& json_text, const std::
     return absl::InvalidArgumentError(absl::StrCat(source, ": wrong type in task file: ", e.what()));
   }
   return spec;
+}
+
+const ResetSkill* FindResetSkill(const TaskSpec& spec, const std::string& skill) {
+  for (const auto& s : spec.reset_skills)
+    if (s.object == skill) return &s;
+  return nullptr;
+}
+
+absl::StatusOr<TaskSpec> MakeResetTaskSpec(const TaskSpec& task, const std::string& skill,
+                                           std::vector<FailureAsset> assets) {
+  const ResetSkill* rs = FindResetSkill(task, skill);
+  if (rs == nullptr) {
+    std::vector<std::string> names;
+    for (const auto& s : task.reset_skills) names.push_back(s.object);
+    return absl::NotFoundError(absl::StrCat("task ", task.id, " has no reset skill '", skill, "' (it has: ",
+                                            names.empty() ? "none" : absl::StrJoin(names, ", "), ")"));
+  }
+  for (size_t i = 0; i < assets.size(); ++i) {
+    if (assets[i].task_id != task.id || assets[i].skill != skill) {
+      return absl::InvalidArgumentError(absl::StrCat("failure asset ", i, " is for task ", assets[i].task_id,
+                                                     ", skill ", assets[i].skill, "; expected ", task.id, ", ", skill));
+    }
+  }
+  TaskSpec out = task;
+  out.reset_skill = skill;
+  out.instruction = rs->instruction;
+  out.subtasks = rs->subtasks;
+  out.horizon_steps = rs->horizon_steps;
+  out.source_selection = "random";
+  out.failure_assets = std::move(assets);
+  return out;
+}
+
+absl::StatusOr<TaskSpec> ApplyEnvKwargs(const TaskSpec& task, const std::string& env_kwargs_json,
+                                        const std::string& where) {
+  const json j = json::parse(env_kwargs_json, nullptr, false);
+  if (j.is_discarded() || !j.is_object()) return absl::InvalidArgumentError(absl::StrCat(where, ": env_kwargs is not a JSON object"));
+  if (!j.contains("reset_skill")) return task;
+  if (!j["reset_skill"].is_string()) return FieldError(where, "env_kwargs.reset_skill", "must be a string");
+  std::vector<FailureAsset> assets;
+  if (j.contains("failure_assets")) {
+    if (!j["failure_assets"].is_array()) return FieldError(where, "env_kwargs.failure_assets", "must be a list");
+    for (size_t i = 0; i < j["failure_assets"].size(); ++i) {
+      auto a = ParseFailureAsset(j["failure_assets"][i].dump(), absl::StrCat(where, ": env_kwargs.failure_assets[", i, "]"));
+      if (!a.ok()) return a.status();
+      assets.push_back(*std::move(a));
+    }
+  }
+  return MakeResetTaskSpec(task, j["reset_skill"].get<std::string>(), std::move(assets));
+}
+
+std::string EnvKwargsJson(const TaskSpec& spec) {
+  json j = {{"task_id", spec.id}, {"control_freq", 20}, {"horizon", spec.horizon_steps}, {"controller", "OSC_POSE"}};
+  if (!spec.reset_skill.empty()) {
+    j["reset_skill"] = spec.reset_skill;
+    json assets = json::array();
+    for (const auto& a : spec.failure_assets) assets.push_back(json::parse(FailureAssetToJson(a)));
+    j["failure_assets"] = assets;
+  }
+  return j.dump();
 }
 
 std::string DefaultTaskConfigDir() {

@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "core/sim/failure_asset.h"
 
 namespace flare::sim {
 
@@ -34,6 +35,14 @@ struct ResetSkill {
   std::string object;
   std::string instruction;
   std::vector<std::string> ood_predicates;  // predicates of OodPredicates() that call for this skill
+  // Bodies whose relative poses make up the failure (the first is the anchor of its failure
+  // asset). Default: {object}. The coffee lid's group is the machine (which carries the lid's
+  // hinge) and the pod under the lid.
+  std::vector<std::string> error_group;
+  // MimicGen subtasks of the skill's demonstrations. Default: grasp the anchor, then a segment
+  // relative to the anchor.
+  std::vector<Subtask> subtasks;
+  int horizon_steps = 300;  // control steps of one reset episode
 };
 
 struct TaskSpec {
@@ -49,6 +58,10 @@ struct TaskSpec {
   std::vector<ResetSkill> reset_skills;
   double agentview_distance_scale = 1.0;  // D1 variants of Stack use a wider front view
   std::string source_path;                // the file it came from, for messages
+  // Set on a reset skill's own environment (MakeResetTaskSpec): Env::Reset then builds failure
+  // scenes from `failure_assets` (stage 4) and Env::Success is the skill's success condition.
+  std::string reset_skill;
+  std::vector<FailureAsset> failure_assets;
 };
 
 // Parses and validates one task file's JSON text; `source` names it in error messages.
@@ -57,6 +70,23 @@ absl::StatusOr<TaskSpec> ParseTaskSpec(const std::string& json_text, const std::
 absl::StatusOr<TaskSpec> LoadTaskSpec(const std::string& config_dir, const std::string& task_id);
 // Every task id found in `config_dir`, sorted.
 absl::StatusOr<std::vector<std::string>> ListTaskIds(const std::string& config_dir);
+// The reset skill named `skill` (its object), or null.
+const ResetSkill* FindResetSkill(const TaskSpec& spec, const std::string& skill);
+// The environment of one reset skill of `task`: id, instruction, subtasks, horizon and success
+// condition become the skill's; Reset() places the given assets. NOT_FOUND for a skill the task
+// lacks (the message lists its skills); INVALID_ARGUMENT for an asset of another task or skill.
+// Assets may be empty here (Env::Reset then fails with FAILED_PRECONDITION).
+absl::StatusOr<TaskSpec> MakeResetTaskSpec(const TaskSpec& task, const std::string& skill,
+                                           std::vector<FailureAsset> assets);
+// Reset datasets carry their skill and assets in env_args.env_kwargs
+// ({"reset_skill": S, "failure_assets": [asset, ...], ...}); ApplyEnvKwargs turns a task into that
+// skill's environment, and returns it unchanged when env_kwargs name no reset skill.
+// INVALID_ARGUMENT (naming `where`) for malformed env_kwargs or assets.
+absl::StatusOr<TaskSpec> ApplyEnvKwargs(const TaskSpec& task, const std::string& env_kwargs_json,
+                                        const std::string& where);
+// env_kwargs JSON text for a spec (with its reset skill and assets when it has one).
+std::string EnvKwargsJson(const TaskSpec& spec);
+
 // The task config directory: $FLARE_CONFIG_DIR, else the source tree's configs/tasks.
 std::string DefaultTaskConfigDir();
 

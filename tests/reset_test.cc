@@ -1,0 +1,342 @@
+// Reset pipeline stages 3-5: failure assets (extraction, JSON), failure scenes (placement),
+// reset experts and their success conditions, mined-failure files.
+#include <unistd.h>
+
+#include <filesystem>
+#include <fstream>
+#include <random>
+
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
+#include "core/reset/demos.h"
+#include "core/reset/mining.h"
+#include "core/sim/env.h"
+#include "core/sim/expert.h"
+#include "core/sim/failure_scene.h"
+#include "core/sim/model_builder.h"
+#include "core/sim/task_logic.h"
+
+namespace flare {
+namespace {
+
+using ::testing::HasSubstr;
+namespace fs = std::filesystem;
+
+sim::TaskSpec Task(const std::string& id) {
+  auto spec = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), id);
+  EXPECT_TRUE(spec.ok()) << spec.status();
+  return *spec;
+}
+
+// A directory of this test's own (ctest runs each test in its own process, in parallel).
+std::string TestDir() {
+  const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
+  const fs::path dir = fs::path(::testing::TempDir()) /
+                       (std::string("reset_test_") + info->test_suite_name() + "_" + info->name() + "_" +
+                        std::to_string(::getpid()));
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  return dir.string();
+}
+
+constexpr char kPodAsset[] = R"({"flare_failure_asset": 1, "task_id": "coffee_d0", "skill": "coffee_pod",
+  "anchor": "coffee_pod",
+  "objects": [{"name": "coffee_pod", "p_GO_m": [0, 0, 0.0243], "q_GO_wxyz": [0.7071068, 0.7071068, 0, 0]}]})";
+
+absl::Status ParseError(const std::string& text) { return sim::ParseFailureAsset(text, "a.json").status(); }
+
+// ---- asset JSON ---------------------------------------------------------------------------------
+
+TEST(FailureAssetJson, RoundTripsEveryField) {
+  sim::FailureAsset a;
+  a.task_id = "coffee_d0";
+  a.skill = "coffee_machine_lid";
+  a.anchor = "coffee_machine";
+  Pose X;
+  X.p = Eigen::Vector3d(0.01, 0.1, 0.2);
+  X.q = Eigen::Quaterniond(Eigen::AngleAxisd(0.3, Eigen::Vector3d(1, 2, 3).normalized()));
+  a.objects = {{"coffee_machine", Pose{}}, {"coffee_pod", X}};
+  a.joints_rad["coffee_lid_hinge"] = 0.25;
+  a.source_json = R"({"episode_id":"e1"})";
+  auto b = sim::ParseFailureAsset(sim::FailureAssetToJson(a), "rt");
+  ASSERT_TRUE(b.ok()) << b.status();
+  ASSERT_EQ(b->objects.size(), 2u);
+  EXPECT_EQ(b->objects[1].name, "coffee_pod");
+  EXPECT_LT((b->objects[1].X_GO.p - X.p).norm(), 1e-12);
+  EXPECT_LT(AngleBetween(b->objects[1].X_GO.q, X.q), 1e-9);
+  EXPECT_DOUBLE_EQ(b->joints_rad.at("coffee_lid_hinge"), 0.25);
+  EXPECT_EQ(sim::FailureAssetToJson(*b), sim::FailureAssetToJson(a));
+}
+
+TEST(FailureAssetJson, MissingSkillIsNamed) {
+  const absl::Status s = ParseError(R"({"flare_failure_asset": 1, "task_id": "coffee_d0", "anchor": "coffee_pod",
+      "objects": [{"name": "coffee_pod", "p_GO_m": [0, 0, 0.02], "q_GO_wxyz": [1, 0, 0, 0]}]})");
+  EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(s.message(), HasSubstr("a.json: field 'skill': missing"));
+}
+
+TEST(FailureAssetJson, WrongVersionIsNamed) {
+  std::string t = kPodAsset;
+  t.replace(t.find("\"flare_failure_asset\": 1"), 24, "\"flare_failure_asset\": 2");
+  EXPECT_THAT(ParseError(t).message(), HasSubstr("field 'flare_failure_asset': must be 1"));
+}
+
+TEST(FailureAssetJson, NonUnitQuaternionIsNamed) {
+  std::string t = kPodAsset;
+  t.replace(t.find("[0.7071068, 0.7071068, 0, 0]"), 28, "[1, 1, 0, 0]");
+  const absl::Status s = ParseError(t);
+  EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(s.message(), HasSubstr("field 'objects[0].q_GO_wxyz': must be a unit quaternion"));
+}
+
+TEST(FailureAssetJson, ShortPositionIsNamed) {
+  std::string t = kPodAsset;
+  t.replace(t.find("[0, 0, 0.0243]"), 14, "[0, 0]");
+  EXPECT_THAT(ParseError(t).message(), HasSubstr("field 'objects[0].p_GO_m': expected 3 numbers"));
+}
+
+TEST(FailureAssetJson, FirstObjectMustBeTheAnchor) {
+  std::string t = kPodAsset;
+  t.replace(t.find("\"anchor\": \"coffee_pod\""), 22, "\"anchor\": \"coffee_machine\"");
+  EXPECT_THAT(ParseError(t).message(), HasSubstr("field 'objects[0].name': must be the anchor 'coffee_machine'"));
+}
+
+TEST(FailureAssetJson, NotJsonIsRejected) {
+  EXPECT_THAT(ParseError("{not json").message(), HasSubstr("a.json: not valid JSON"));
+}
+
+// ---- reset task specs ---------------------------------------------------------------------------
+
+TEST(ResetTaskSpec, UnknownSkillListsTheTasksSkills) {
+  auto s = sim::MakeResetTaskSpec(Task("coffee_d0"), "needle", {});
+  EXPECT_EQ(s.status().code(), absl::StatusCode::kNotFound);
+  EXPECT_THAT(s.status().message(), HasSubstr("has no reset skill 'needle' (it has: coffee_machine_lid, coffee_pod)"));
+}
+
+TEST(ResetTaskSpec, EnvKwargsCarryTheSkillAndAssets) {
+  auto asset = sim::ParseFailureAsset(kPodAsset, "pod");
+  ASSERT_TRUE(asset.ok());
+  auto spec = sim::MakeResetTaskSpec(Task("coffee_d0"), "coffee_pod", {*asset});
+  ASSERT_TRUE(spec.ok()) << spec.status();
+  auto back = sim::ApplyEnvKwargs(Task("coffee_d0"), sim::EnvKwargsJson(*spec), "src");
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_EQ(back->reset_skill, "coffee_pod");
+  ASSERT_EQ(back->failure_assets.size(), 1u);
+  EXPECT_EQ(sim::FailureAssetToJson(back->failure_assets[0]), sim::FailureAssetToJson(*asset));
+  EXPECT_EQ(back->subtasks.size(), 2u);
+  EXPECT_EQ(back->subtasks[0].term_signal, "grasp");
+  // A task's own env_kwargs leave it a task.
+  auto plain = sim::ApplyEnvKwargs(Task("coffee_d0"), R"({"task_id": "coffee_d0"})", "src");
+  ASSERT_TRUE(plain.ok());
+  EXPECT_TRUE(plain->reset_skill.empty());
+}
+
+TEST(ResetTaskSpec, ResetWithoutAssetsIsAFailedPrecondition) {
+  auto spec = sim::MakeResetTaskSpec(Task("coffee_d0"), "coffee_pod", {});
+  ASSERT_TRUE(spec.ok());
+  // Env::Create resets once; a reset skill without assets cannot build a scene.
+  auto env = sim::Env::Create(*spec);
+  EXPECT_EQ(env.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(env.status().message(), HasSubstr("has no failure assets"));
+}
+
+// ---- stage 3: extraction ------------------------------------------------------------------------
+
+// A coffee_d0 scene with the pod toppled by a fault and left to settle.
+std::unique_ptr<sim::Env> ToppledPodScene(uint64_t seed) {
+  auto env = sim::Env::Create(Task("coffee_d0"));
+  EXPECT_TRUE(env.ok());
+  EXPECT_TRUE((*env)->Reset(seed).ok());
+  EXPECT_TRUE((*env)->InjectFault({sim::FaultKind::kToppleObject, "coffee_pod", 0.1, seed}).ok());
+  for (int t = 0; t < 30; ++t) EXPECT_TRUE((*env)->Step({0, 0, 0, 0, 0, 0, -1}).ok());
+  return std::move(*env);
+}
+
+TEST(Extraction, RestoredStateGivesTheSameAssetBitForBit) {
+  auto env = ToppledPodScene(3);
+  const std::vector<double> state = env->GetFlatState();
+  auto live = sim::ExtractFailureAsset(*env, "coffee_machine_lid", {"coffee_machine", "coffee_pod"});
+  ASSERT_TRUE(live.ok()) << live.status();
+  ASSERT_TRUE(env->Reset(11).ok());  // somewhere else entirely
+  ASSERT_TRUE(env->SetFlatState(state).ok());
+  auto restored = sim::ExtractFailureAsset(*env, "coffee_machine_lid", {"coffee_machine", "coffee_pod"});
+  ASSERT_TRUE(restored.ok());
+  EXPECT_EQ(sim::FailureAssetToJson(*restored), sim::FailureAssetToJson(*live));
+  EXPECT_EQ(restored->joints_rad.count("coffee_lid_hinge"), 1u);
+}
+
+TEST(Extraction, AHeldMemberIsRefused) {
+  auto env = sim::Env::Create(Task("stack_d0"));
+  ASSERT_TRUE(env.ok());
+  auto expert = sim::ScriptedExpert::Create((*env)->spec(), 0);
+  ASSERT_TRUE(expert.ok());
+  for (int t = 0; t < 200 && !(*env)->IsGrasping("cubeA"); ++t) ASSERT_TRUE((*env)->Step((*expert)->Act(**env)).ok());
+  ASSERT_TRUE((*env)->IsGrasping("cubeA"));
+  auto a = sim::ExtractFailureAsset(**env, "cubeA", {"cubeA"});
+  EXPECT_EQ(a.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(a.status().message(), HasSubstr("'cubeA' is in the gripper"));
+}
+
+// ---- stage 4: placement -------------------------------------------------------------------------
+
+sim::FailureAsset MachineAndPodAsset() {
+  auto env = ToppledPodScene(5);
+  auto a = sim::ExtractFailureAsset(*env, "coffee_machine_lid", {"coffee_machine", "coffee_pod"});
+  EXPECT_TRUE(a.ok()) << a.status();
+  return *a;
+}
+
+TEST(Placement, KeepsTheGroupsRelativePosesExactly) {
+  const sim::TaskSpec spec = Task("coffee_d0");
+  auto env = ToppledPodScene(5);
+  const Pose X_MP_before = Compose(Inverse(env->ObjectPose_W("coffee_machine")), env->ObjectPose_W("coffee_pod"));
+  auto asset = sim::ExtractFailureAsset(*env, "coffee_machine_lid", {"coffee_machine", "coffee_pod"});
+  ASSERT_TRUE(asset.ok());
+  std::mt19937_64 rng(42);
+  auto layout = sim::SampleFailureLayout(spec, sim::BuildModel(spec).objects, *asset, rng);
+  ASSERT_TRUE(layout.ok()) << layout.status();
+  const Pose X_MP_after = Compose(Inverse(layout->X_WO.at("coffee_machine")), layout->X_WO.at("coffee_pod"));
+  EXPECT_LT((X_MP_after.p - X_MP_before.p).norm(), 1e-9);
+  EXPECT_LT(AngleBetween(X_MP_after.q, X_MP_before.q), 1e-9);
+  // The group moved (a new place), and stays where put once the scene settles.
+  EXPECT_GT((layout->X_WO.at("coffee_machine").p - env->ObjectPose_W("coffee_machine").p).norm(), 1e-3);
+  ASSERT_TRUE(env->ResetToLayout(1, *layout).ok());
+  const Pose X_MP_settled = Compose(Inverse(env->ObjectPose_W("coffee_machine")), env->ObjectPose_W("coffee_pod"));
+  EXPECT_LT((X_MP_settled.p - X_MP_before.p).norm(), 0.003);
+  EXPECT_LT(AngleBetween(X_MP_settled.q, X_MP_before.q), 0.05);
+  EXPECT_NEAR(env->LidAngle_rad(), asset->joints_rad.at("coffee_lid_hinge"), 0.05);
+}
+
+TEST(Placement, IsValidForFiftySeeds) {
+  const sim::TaskSpec spec = Task("coffee_d1");
+  const auto objects = sim::BuildModel(spec).objects;
+  auto pod = sim::ParseFailureAsset(kPodAsset, "pod");
+  ASSERT_TRUE(pod.ok());
+  pod->task_id = "coffee_d1";
+  for (uint64_t seed = 0; seed < 50; ++seed) {
+    std::mt19937_64 rng(seed);
+    auto layout = sim::SampleFailureLayout(spec, objects, *pod, rng);
+    ASSERT_TRUE(layout.ok()) << layout.status();
+    EXPECT_TRUE(sim::GroupPlacementValid(objects, *pod, *layout)) << seed;
+    const Eigen::Vector3d p = layout->X_WO.at("coffee_pod").p, m = layout->X_WO.at("coffee_machine").p;
+    EXPECT_TRUE(sim::InReach_W(p)) << seed;
+    EXPECT_GT(std::hypot(p.x() - m.x(), p.y() - m.y()), sim::kCoffeePodRadius_m + 0.13) << seed;
+    // The rest of the scene follows the task's own ranges.
+    EXPECT_GE(m.x(), 0.05 - 1e-9);
+    EXPECT_LE(m.x(), 0.15 + 1e-9);
+    EXPECT_NEAR(p.z(), sim::kTableTop_m + 0.0243, 1e-9);  // the member keeps its height above the table
+  }
+}
+
+TEST(Placement, IsDeterministicPerSeed) {
+  const sim::TaskSpec spec = Task("coffee_d0");
+  const auto objects = sim::BuildModel(spec).objects;
+  const sim::FailureAsset asset = MachineAndPodAsset();
+  auto draw = [&](uint64_t seed) {
+    std::mt19937_64 rng(seed);
+    auto l = sim::SampleFailureLayout(spec, objects, asset, rng);
+    EXPECT_TRUE(l.ok()) << l.status();
+    return l->X_WO.at("coffee_pod").p;
+  };
+  EXPECT_EQ(draw(7), draw(7));
+  EXPECT_NE(draw(7), draw(8));
+}
+
+TEST(Placement, ImpossibleGroupIsAFailedPrecondition) {
+  const sim::TaskSpec spec = Task("coffee_d0");
+  auto pod = sim::ParseFailureAsset(kPodAsset, "pod");
+  ASSERT_TRUE(pod.ok());
+  // A second member 0.9 m away can never lie on the table with the first.
+  pod->objects.push_back({"coffee_machine", Pose{}});
+  pod->objects.back().X_GO.p = Eigen::Vector3d(0.9, 0, 0);
+  std::mt19937_64 rng(1);
+  auto l = sim::SampleFailureLayout(spec, sim::BuildModel(spec).objects, *pod, rng);
+  EXPECT_EQ(l.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(l.status().message(), HasSubstr("no valid placement of the coffee_pod failure asset"));
+}
+
+// ---- stage 3 from files, stage 5 ------------------------------------------------------------------
+
+// Synthetic failures -> assets for one skill, in this test's directory.
+std::vector<sim::FailureAsset> SyntheticAssets(const sim::TaskSpec& spec, const std::string& skill, int episodes,
+                                               const std::string& dir) {
+  reset::SyntheticOptions o;
+  o.episodes_per_skill = episodes;
+  o.skill_filter = skill;
+  auto failures = reset::MakeSyntheticFailures(spec, o, dir + "/mined");
+  EXPECT_TRUE(failures.ok()) << failures.status();
+  auto read = reset::ReadMinedFailures(dir + "/mined/failures.jsonl", spec);
+  EXPECT_TRUE(read.ok()) << read.status();
+  EXPECT_EQ(read->size(), failures->size());
+  auto sum = reset::ExtractAssets(spec, *read, dir + "/assets", skill);
+  EXPECT_TRUE(sum.ok()) << sum.status();
+  auto assets = sim::ReadFailureAssetDir(dir + "/assets", spec.id, skill);
+  EXPECT_TRUE(assets.ok()) << assets.status();
+  return *assets;
+}
+
+// The skill's condition is false on the failure scene and true after its expert, on a fixed seed.
+void ExpectExpertResets(const std::string& task, const std::string& skill, uint64_t seed) {
+  const sim::TaskSpec spec = Task(task);
+  auto assets = SyntheticAssets(spec, skill, 4, TestDir());
+  ASSERT_FALSE(assets.empty());
+  auto reset_spec = sim::MakeResetTaskSpec(spec, skill, assets);
+  ASSERT_TRUE(reset_spec.ok()) << reset_spec.status();
+  auto env = sim::Env::Create(*reset_spec);
+  ASSERT_TRUE(env.ok()) << env.status();
+  ASSERT_TRUE((*env)->Reset(seed).ok());
+  EXPECT_FALSE((*env)->ResetSkillSuccess());
+  EXPECT_FALSE((*env)->Success());
+  auto expert = sim::ScriptedExpert::Create(*reset_spec, seed);
+  ASSERT_TRUE(expert.ok()) << expert.status();
+  auto ep = sim::RunExpertEpisode(**env, **expert);
+  ASSERT_TRUE(ep.ok()) << ep.status();
+  EXPECT_TRUE(ep->success) << skill << " seed " << seed << " after " << ep->steps << " steps";
+  EXPECT_TRUE((*env)->ResetSkillSuccess());
+}
+
+TEST(ResetExpert, CoffeePodStandsThePodUp) { ExpectExpertResets("coffee_d0", "coffee_pod", 0); }
+TEST(ResetExpert, CubeCIsSetFlat) { ExpectExpertResets("stack_three_d0", "cubeC", 0); }
+TEST(ResetExpert, CoffeeLidIsOpened) { ExpectExpertResets("coffee_d0", "coffee_machine_lid", 0); }
+TEST(ResetExpert, TripodIsStoodUp) { ExpectExpertResets("threading_d0", "tripod", 0); }
+
+TEST(MinedFailures, MalformedLineNamesLineAndField) {
+  const std::string dir = TestDir();
+  std::ofstream(dir + "/failures.jsonl") << R"({"episode_id": "e", "task_id": "coffee_d0", "dataset": "r.hdf5", "demo": "demo_0"})"
+                                         << "\n";
+  auto f = reset::ReadMinedFailures(dir + "/failures.jsonl", Task("coffee_d0"));
+  EXPECT_EQ(f.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(f.status().message(), HasSubstr("failures.jsonl:1: field 'analysis' must be an object"));
+}
+
+TEST(MinedFailures, UnknownResetObjectIsRejectedByTheArbitersRules) {
+  const std::string dir = TestDir();
+  std::ofstream(dir + "/failures.jsonl")
+      << R"({"episode_id": "e", "task_id": "coffee_d0", "dataset": "r.hdf5", "demo": "demo_0", "analysis": )"
+      << R"({"failure_reason": "x", "recovery_strategy": "reset", "reset_object": "needle", "error_group": ["needle"],)"
+      << R"( "failure_timestep": 3, "failure_description": "", "confidence": 0.5}})" << "\n";
+  auto f = reset::ReadMinedFailures(dir + "/failures.jsonl", Task("coffee_d0"));
+  EXPECT_EQ(f.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(f.status().message(), HasSubstr("failures.jsonl:1: field 'analysis'"));
+}
+
+TEST(ResetDemos, WritesASourceThatNamesItsSkill) {
+  const sim::TaskSpec spec = Task("coffee_d0");
+  const std::string dir = TestDir();
+  auto assets = SyntheticAssets(spec, "coffee_pod", 2, dir);
+  ASSERT_FALSE(assets.empty());
+  auto reset_spec = sim::MakeResetTaskSpec(spec, "coffee_pod", assets);
+  ASSERT_TRUE(reset_spec.ok());
+  reset::DemoOptions o;
+  o.num_demos = 1;
+  o.max_attempts = 10;
+  o.out_path = dir + "/src.hdf5";
+  auto stats = reset::RecordResetDemos(*reset_spec, o);
+  ASSERT_TRUE(stats.ok()) << stats.status();
+  EXPECT_EQ(stats->successes, 1);
+  EXPECT_TRUE(fs::exists(o.out_path));
+}
+
+}  // namespace
+}  // namespace flare
