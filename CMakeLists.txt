@@ -59,7 +59,7 @@ add_library(flare_proto STATIC ${PROTO_SRCS})
 target_link_libraries(flare_proto PUBLIC gRPC::grpc++ PkgConfig::PROTOBUF)
 
 # ---- core libraries (no gRPC) ------------------------------------------------------------
-add_library(flare_common STATIC core/common/pose.cc core/common/stats.cc core/common/paths.cc)
+add_library(flare_common STATIC core/common/pose.cc core/common/stats.cc core/common/paths.cc core/common/file_io.cc)
 set_source_files_properties(core/common/paths.cc PROPERTIES COMPILE_DEFINITIONS FLARE_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 target_link_libraries(flare_common PUBLIC Eigen3::Eigen absl::status absl::statusor absl::strings)
 
@@ -108,7 +108,7 @@ endfunction()
 # ---- later subsystems: one cmake/<name>.cmake each, which may append to FLARE_CLI_SOURCES/LIBS --
 set(FLARE_CLI_SOURCES cli/main.cc cli/demos.cc cli/bench.cc cli/bench_grpc.cc)
 set(FLARE_CLI_LIBS flare_sim flare_data flare_sim_service)
-foreach(m security augment policy arbiter orchestrator deploy reset)
+foreach(m security augment policy arbiter orchestrator deploy reset pipeline)
   if(EXISTS ${CMAKE_SOURCE_DIR}/cmake/${m}.cmake)
     include(${CMAKE_SOURCE_DIR}/cmake/${m}.cmake)
   endif()

@@ -12,6 +12,7 @@
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
 #include "absl/time/clock.h"
+#include "cli/arbiter_flags.h"
 #include "cli/cli.h"
 #include "core/arbiter/backends.h"
 #include "core/arbiter/episode_io.h"
@@ -210,37 +211,25 @@ struct Tally {
 };
 
 int RunArbiterEval(const std::vector<std::string>& argv) {
-  auto args = ParseArgs(argv,
-                        {"labels", "backend", "replay", "tolerance_steps", "samples", "out", "openai_base_url",
-                         "openai_model", "openai_api_key_env", "gemini_base_url", "gemini_model", "gemini_api_key_env",
-                         "max_frames", "fps", "timeout_s", "config_dir", "prompt_dir"},
-                        {"no_json_schema"});
+  std::vector<std::string> with_value = {"labels", "backend", "tolerance_steps", "samples", "out", "timeout_s",
+                                         "config_dir", "prompt_dir"};
+  for (const auto& f : ArbiterBackendOptions()) with_value.push_back(f);
+  auto args = ParseArgs(argv, with_value, {"no_json_schema"});
   if (!args.ok()) return Error(args.status().ToString());
   if (!args->Has("labels")) return Error("arbiter-eval needs --labels LABELS.jsonl");
   const std::string backend = args->Get("backend", "oracle");
   auto tolerance = args->GetInt("tolerance_steps", 10);
   auto samples = args->GetInt("samples", 1);
-  auto max_frames = args->GetInt("max_frames", 16);
-  auto fps = args->GetDouble("fps", 2.0);
   auto timeout_s = args->GetDouble("timeout_s", 300);
-  if (!tolerance.ok() || !samples.ok() || !max_frames.ok() || !fps.ok() || !timeout_s.ok()) return Error("bad numeric option");
+  if (!tolerance.ok() || !samples.ok() || !timeout_s.ok()) return Error("bad numeric option");
   auto labels = arbiter::ReadLabels(args->Get("labels"));
   if (!labels.ok()) return Error(labels.status().ToString());
   auto catalog = arbiter::TaskCatalog::Load(args->Get("config_dir"), args->Get("prompt_dir"));
   if (!catalog.ok()) return Error(catalog.status().ToString());
 
-  arbiter::BackendSettings settings;
-  settings.replay_file = args->Get("replay");
-  if (args->Has("openai_base_url")) settings.openai.base_url = args->Get("openai_base_url");
-  if (args->Has("openai_model")) settings.openai.model = args->Get("openai_model");
-  if (args->Has("openai_api_key_env")) settings.openai.api_key_env = args->Get("openai_api_key_env");
-  settings.openai.json_schema = !args->Has("no_json_schema");
-  if (args->Has("gemini_base_url")) settings.gemini.base_url = args->Get("gemini_base_url");
-  if (args->Has("gemini_model")) settings.gemini.model = args->Get("gemini_model");
-  if (args->Has("gemini_api_key_env")) settings.gemini.api_key_env = args->Get("gemini_api_key_env");
-  settings.analyst.analysis_frames.max_frames = *max_frames;
-  settings.analyst.analysis_frames.fps = *fps;
-  auto analyst = arbiter::CreateAnalyst(backend, settings, *catalog);
+  auto settings = ArbiterBackendSettings(*args);
+  if (!settings.ok()) return Error(settings.status().ToString());
+  auto analyst = arbiter::CreateAnalyst(backend, *settings, *catalog);
   if (!analyst.ok()) return Error(analyst.status().ToString());
   const bool oracle = (*analyst)->from_privileged_state();
 

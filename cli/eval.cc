@@ -12,6 +12,7 @@
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
 #include "cli/cli.h"
+#include "core/common/file_io.h"
 #include "core/common/paths.h"
 #include "core/common/stats.h"
 #include "core/orchestrator/report.h"
@@ -192,7 +193,7 @@ int RunEval(const std::vector<std::string>& argv) {
        std::vector<std::pair<std::string, std::string>>{{spec.out_dir + "/report.md", report},
                                                         {spec.out_dir + "/results.json", orch::SummaryJson(cells)},
                                                         {spec.out_dir + "/results.csv", orch::SummaryCsv(cells)}}) {
-    if (absl::Status s = orch::WriteFileAtomic(path, content); !s.ok()) return Fail(s);
+    if (absl::Status s = WriteFileAtomically(path, content); !s.ok()) return Fail(s);
   }
   if (absl::Status s = orch::WriteBarChartPng(cells, "success rate (Wilson 95%) - " + spec.evaluation_id,
                                               spec.out_dir + "/success.png");

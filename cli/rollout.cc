@@ -12,7 +12,7 @@ namespace flare::cli {
 namespace {
 
 int RunRollout(const std::vector<std::string>& argv) {
-  auto args = ParseArgs(argv, {"task", "model", "adapter", "n", "video", "video_count", "seed", "exec", "workers", "threads", "trace"}, {});
+  auto args = ParseArgs(argv, {"task", "model", "adapter", "n", "video", "video_count", "seed", "exec", "workers", "threads", "trace", "ensemble"}, {});
   auto fail = [](const absl::Status& s) {
     std::fprintf(stderr, "flare rollout: %s\n", s.ToString().c_str());
     return 1;
@@ -43,6 +43,9 @@ int RunRollout(const std::vector<std::string>& argv) {
   ro.video_dir = args->Get("video");
   ro.video_count = *video_count;
   ro.trace_dir = args->Get("trace");
+  auto ensemble = args->GetDouble("ensemble", -1);
+  if (!ensemble.ok()) return fail(ensemble.status());
+  ro.ensemble_m = *ensemble;
   Progress progress(absl::StrFormat("rollout %s/%s", spec->id, ro.adapter_id), ro.n);
   ro.on_episode = [&](int done, int ok) { progress.Update(done, absl::StrFormat("success %d/%d", ok, done)); };
   auto r = policy::RunRollouts(policy->get(), *spec, ro);
@@ -60,7 +63,7 @@ int RunRollout(const std::vector<std::string>& argv) {
 }
 
 const CommandRegistrar kReg("rollout",
-                            "rollout --task T --model DIR [--adapter NAME] [--n 50] [--video DIR] [--trace DIR] [--exec K] [--workers W]\n"
+                            "rollout --task T --model DIR [--adapter NAME] [--n 50] [--video DIR] [--trace DIR] [--exec K] [--ensemble M] [--workers W]\n"
                             "                                 run a policy adapter in-process on the simulator; success rate with its Wilson interval",
                             &RunRollout);
 

@@ -32,7 +32,7 @@ target_link_libraries(flare-arbiter PRIVATE flare_arbiter_service flare_server_f
 
 flare_test(arbiter_service_test flare_arbiter_service PkgConfig::HTTPLIB)
 
-list(APPEND FLARE_CLI_SOURCES cli/arbiter_eval.cc)
+list(APPEND FLARE_CLI_SOURCES cli/arbiter_eval.cc cli/arbiter_flags.cc)
 list(APPEND FLARE_CLI_LIBS flare_arbiter)
 
 # The CLI end to end: simulated failure episodes, then the oracle and the replay backend scored on them.

@@ -2,7 +2,7 @@
 # runner, the flare-policy gRPC service, and the train / rollout CLI commands.
 
 add_library(flare_policy_io STATIC core/policy/safetensors.cc core/policy/adapter.cc)
-target_link_libraries(flare_policy_io PUBLIC absl::status absl::statusor absl::strings nlohmann_json::nlohmann_json)
+target_link_libraries(flare_policy_io PUBLIC flare_common absl::status absl::statusor absl::strings nlohmann_json::nlohmann_json)
 
 flare_test(policy_safetensors_test flare_policy_io)
 flare_test(policy_adapter_test flare_policy_io)

@@ -17,6 +17,7 @@
 #include "core/policy/adapter.h"
 #include "core/policy/batcher.h"
 #include "core/policy/policy.h"
+#include "core/policy/runner.h"
 #include "core/policy/safetensors.h"
 #include "core/policy/trainer.h"
 #include "tests/tools/policy_fixture.h"
@@ -206,6 +207,39 @@ TEST_F(TrainedModel, BadAdapterLoadsLeaveTheRegistryUnchanged) {
   ASSERT_EQ(list.size(), 1u);
   EXPECT_EQ(list[0].adapter_id, "s");
   EXPECT_EQ((*policy)->UnloadAdapter("x").code(), absl::StatusCode::kNotFound);
+}
+
+TEST_F(TrainedModel, TemporalEnsembleAveragesEveryLiveChunk) {
+  auto policy = Policy::Load(*model_);
+  ASSERT_TRUE(policy.ok());
+  // Three observations in a row; the chunks each would get on its own.
+  std::vector<ActionChunk> chunks;
+  std::vector<sim::Observation> obs(3);
+  for (int t = 0; t < 3; ++t) {
+    InferRequest r = Request(kBaseAdapterId, 0.1 * t);
+    obs[t].low_dim = r.low_dim;
+    auto res = (*policy)->Infer(r);
+    ASSERT_TRUE(res.ok());
+    chunks.push_back(res->chunk);
+  }
+  const double m = 0.5;
+  PolicyRunner runner(policy->get(), kBaseAdapterId, "reach the cube");
+  runner.SetTemporalEnsemble(m);
+  for (int t = 0; t < 3; ++t) {
+    auto a = runner.Act(obs[t]);
+    ASSERT_TRUE(a.ok());
+    // Chunks inferred at steps 0..t are live (chunk size 3); the oldest weighs exp(0).
+    for (int d = 0; d < 7; ++d) {
+      double sum = 0, total = 0;
+      for (int s = 0; s <= t; ++s) {
+        const double w = std::exp(-m * s);
+        sum += w * chunks[s][t - s][d];
+        total += w;
+      }
+      EXPECT_NEAR((*a)[d], sum / total, 1e-6) << "step " << t << " dim " << d;
+    }
+  }
+  EXPECT_EQ(runner.inferences(), 3);
 }
 
 TEST_F(TrainedModel, ConcurrentSessionsOnDifferentAdaptersStayIsolated) {

@@ -31,19 +31,6 @@ absl::Status Bad(const std::string& where, const std::string& what) {
 
 }  // namespace
 
-absl::Status WriteFileAtomically(const std::string& path, const std::string& text) {
-  const std::string tmp = path + ".tmp";
-  {
-    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    if (!out) return absl::PermissionDeniedError(absl::StrCat(tmp, ": cannot be written"));
-    out << text;
-    if (!out.flush()) return absl::DataLossError(absl::StrCat(tmp, ": write failed"));
-  }
-  std::error_code ec;
-  fs::rename(tmp, path, ec);
-  if (ec) return absl::InternalError(absl::StrCat("rename ", tmp, " -> ", path, ": ", ec.message()));
-  return absl::OkStatus();
-}
 
 absl::Status WriteEpisodeFile(const Episode& e, const std::string& path, int quality) {
   const fs::path p(path);

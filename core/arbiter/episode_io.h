@@ -14,6 +14,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "core/common/file_io.h"
 #include "core/arbiter/types.h"
 
 namespace flare::arbiter {
@@ -34,7 +35,6 @@ absl::Status WriteEpisodeFile(const Episode& episode, const std::string& path, i
 absl::StatusOr<Episode> ReadEpisodeFile(const std::string& path);
 
 absl::StatusOr<std::vector<Label>> ReadLabels(const std::string& path);
-// Writes `text` to `path` through a temporary file and a rename.
-absl::Status WriteFileAtomically(const std::string& path, const std::string& text);
+using ::flare::WriteFileAtomically;  // core/common/file_io.h
 
 }  // namespace flare::arbiter

@@ -40,14 +40,18 @@ struct EpisodeSpec {
 };
 
 struct RunnerOptions {
-  // Actions executed from each chunk before asking the policy again (1 = re-plan every step).
-  int replan_every_steps = 4;
+  // Actions executed from each chunk before asking the policy again (1 = re-plan every step; at
+  // most the chunk). The whole chunk measured best for the shipped stack_d0 adapter: 32/50 against
+  // 26/50 re-planning every 5 steps and 23/50 every 2 (docs/policy.md).
+  int replan_every_steps = 10;
   // A frame goes to the monitor every this many control steps.
   int monitor_every_steps = 5;
   // Hysteresis: an OOD reset starts only after this many consecutive verdicts naming the same
   // object; "scene valid" ends a reset after this many as well.
   int confirm_verdicts = 2;
-  int reset_budget_steps = 150;  // steps a reset skill may run before control returns to the task
+  // Steps a reset skill may run before control returns to the task (the scripted reset experts
+  // take 110-250 steps, docs/reset.md).
+  int reset_budget_steps = 250;
   int max_resets = 3;            // resets per episode
   // Lockstep: wait for the verdict of each frame before the next control step (reproducible
   // episodes, used with the in-process oracle). Otherwise control never waits for the monitor.

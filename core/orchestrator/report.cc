@@ -11,6 +11,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "absl/strings/str_cat.h"
+#include "core/common/file_io.h"
 #include "absl/strings/str_format.h"
 #include "core/common/stats.h"
 #include "nlohmann/json.hpp"
@@ -150,19 +151,6 @@ std::string SummaryCsv(const std::vector<CellSummary>& cells) {
   return csv;
 }
 
-absl::Status WriteFileAtomic(const std::string& path, const std::string& content) {
-  const std::string tmp = absl::StrCat(path, ".tmp-", getpid());
-  {
-    std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
-    if (!f) return absl::UnavailableError(absl::StrCat("cannot write ", tmp));
-    f << content;
-    if (!f.flush()) return absl::UnavailableError(absl::StrCat("write failed: ", tmp));
-  }
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) return absl::UnavailableError(absl::StrCat("cannot rename ", tmp, " to ", path, ": ", ec.message()));
-  return absl::OkStatus();
-}
 
 absl::Status WriteBarChartPng(const std::vector<CellSummary>& cells, const std::string& title,
                               const std::string& path) {

@@ -42,7 +42,6 @@ std::string SummaryCsv(const std::vector<CellSummary>& cells);
 absl::Status WriteBarChartPng(const std::vector<CellSummary>& cells, const std::string& title,
                               const std::string& path);
 
-// Writes `content` to `path` through a temporary file and a rename.
-absl::Status WriteFileAtomic(const std::string& path, const std::string& content);
+
 
 }  // namespace flare::orch

@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <mutex>
@@ -26,6 +27,7 @@ PolicyRunner::PolicyRunner(Policy* policy, std::string adapter_id, std::string i
 }
 
 absl::StatusOr<sim::Action> PolicyRunner::Act(const sim::Observation& obs) {
+  if (ensemble_m_ >= 0) queue_.clear();  // every step infers
   if (queue_.empty()) {
     InferRequest r;
     r.adapter_id = adapter_id_;
@@ -37,6 +39,22 @@ absl::StatusOr<sim::Action> PolicyRunner::Act(const sim::Observation& obs) {
     latencies_s_.push_back(NowS() - t0);
     if (!res.ok()) return res.status();
     ++inferences_;
+    if (ensemble_m_ >= 0) {
+      const int64_t k = static_cast<int64_t>(res->chunk.size());
+      live_.emplace_back(step_, std::move(res->chunk));
+      while (!live_.empty() && step_ - live_.front().first >= k) live_.pop_front();
+      sim::Action mean{};
+      double total = 0;
+      int i = 0;
+      for (const auto& [at, chunk] : live_) {
+        const double w = std::exp(-ensemble_m_ * i++);
+        for (int d = 0; d < 7; ++d) mean[d] += w * chunk[step_ - at][d];
+        total += w;
+      }
+      for (double& v : mean) v /= total;
+      ++step_;
+      return mean;
+    }
     for (int i = 0; i < exec_steps_; ++i) queue_.push_back(res->chunk[i]);
   }
   sim::Action a = queue_.front();
@@ -48,9 +66,14 @@ void PolicyRunner::SetAdapter(const std::string& adapter_id, const std::string& 
   adapter_id_ = adapter_id;
   instruction_ = instruction;
   queue_.clear();
+  live_.clear();  // another skill's chunks are not this one's
 }
 
-void PolicyRunner::Reset() { queue_.clear(); }
+void PolicyRunner::Reset() {
+  queue_.clear();
+  live_.clear();
+  step_ = 0;
+}
 
 absl::StatusOr<RolloutReport> RunRollouts(Policy* policy, const sim::TaskSpec& spec, const RolloutOptions& o) {
   if (o.n < 1) return absl::InvalidArgumentError("n must be at least 1");
@@ -88,6 +111,7 @@ absl::StatusOr<RolloutReport> RunRollouts(Policy* policy, const sim::TaskSpec& s
       const uint64_t seed = o.seed0 + i;
       absl::Status st = (*env)->Reset(seed);
       PolicyRunner runner(policy, o.adapter_id, instruction, o.exec_steps);
+      runner.SetTemporalEnsemble(o.ensemble_m);
       std::unique_ptr<data::VideoWriter> video;
       const bool record = !o.video_dir.empty() && i < o.video_count;
       EpisodeOutcome out;

@@ -28,6 +28,10 @@ class PolicyRunner {
   // Switches skill (e.g. task -> reset adapter): drops queued actions so the next Act re-plans.
   void SetAdapter(const std::string& adapter_id, const std::string& instruction);
   void Reset();  // drops queued actions (call after an environment reset)
+  // Temporal ensembling (ACT's): infer at every step and execute the weighted mean of every live
+  // chunk's action for this step, weight exp(-m * i) with i = 0 for the oldest chunk. m < 0 (the
+  // default) turns it off: chunks run open-loop for exec_steps.
+  void SetTemporalEnsemble(double m) { ensemble_m_ = m; }
 
   const std::string& adapter_id() const { return adapter_id_; }
   int inferences() const { return inferences_; }
@@ -38,6 +42,9 @@ class PolicyRunner {
   std::string adapter_id_, instruction_;
   int exec_steps_;
   std::deque<sim::Action> queue_;
+  double ensemble_m_ = -1;
+  int64_t step_ = 0;
+  std::deque<std::pair<int64_t, ActionChunk>> live_;  // (step it was inferred at, chunk)
   int inferences_ = 0;
   std::vector<double> latencies_s_;
 };
@@ -47,6 +54,7 @@ struct RolloutOptions {
   int n = 50;
   uint64_t seed0 = 100000;  // episode i resets with seed0 + i (demos use seeds from 0)
   int exec_steps = 0;       // see PolicyRunner
+  double ensemble_m = -1;   // PolicyRunner::SetTemporalEnsemble; < 0 off
   int workers = 1;          // episodes in parallel threads, one Env each, one shared Policy
   std::string video_dir;    // when set, the first video_count episodes are recorded as MP4
   int video_count = 3;

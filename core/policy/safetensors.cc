@@ -305,26 +305,6 @@ absl::StatusOr<std::string> SerializeSafetensors(const SafetensorsFile& file) {
   return out;
 }
 
-absl::Status WriteFileAtomically(const std::string& path, const std::string& contents) {
-  const std::string tmp = absl::StrCat(path, ".tmp-", ::getpid());
-  {
-    std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
-    if (!f) return absl::InternalError(absl::StrCat("cannot create ", tmp));
-    f.write(contents.data(), static_cast<std::streamsize>(contents.size()));
-    f.flush();
-    if (!f) {
-      std::remove(tmp.c_str());
-      return absl::InternalError(absl::StrCat("error writing ", tmp));
-    }
-  }
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) {
-    std::remove(tmp.c_str());
-    return absl::InternalError(absl::StrCat("cannot rename ", tmp, " to ", path, ": ", ec.message()));
-  }
-  return absl::OkStatus();
-}
 
 absl::Status WriteSafetensors(const std::string& path, const SafetensorsFile& file) {
   auto bytes = SerializeSafetensors(file);

@@ -15,6 +15,7 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "core/common/file_io.h"
 
 namespace flare::policy {
 
@@ -55,8 +56,8 @@ absl::StatusOr<std::string> SerializeSafetensors(const SafetensorsFile& file);
 // Writes to `<path>.tmp-<pid>` then renames it over `path`.
 absl::Status WriteSafetensors(const std::string& path, const SafetensorsFile& file);
 
-// Writes `contents` to `path` atomically (temp file, then rename). INTERNAL on I/O errors.
-absl::Status WriteFileAtomically(const std::string& path, const std::string& contents);
+// Writes `contents` to `path` atomically (temp file, then rename).
+using ::flare::WriteFileAtomically;  // core/common/file_io.h
 // NOT_FOUND when missing, INTERNAL when unreadable.
 absl::StatusOr<std::string> ReadFileToString(const std::string& path);
 

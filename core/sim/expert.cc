@@ -219,7 +219,19 @@ void AddPlace(std::vector<Phase>& plan, const std::string& object, std::function
                   },
                   kClose, 0.01, 0.1, 0, 120, 1.0, [=](const Env& env) { *travel_z = env.EefPose_W().p.z(); }});
   plan.push_back({"above_" + object, target_at(above_m), kClose, 0.006, 0.05, 0, 60});
-  plan.push_back({"align_" + object, target_at(0.3 * above_m), kClose, pos_tol_m, 0.03, 0, 40, 0.7});
+  if (lower.no_rise_in_align) {
+    // Align over the goal at 0.3 * above_m, but never climb back up to that height after an
+    // overshoot: in one state the expert then either holds its height or lowers, never both
+    // climbs and lowers, which a policy cloned from it averaged into a hover.
+    plan.push_back({"align_" + object,
+                    [=](const Env& env) {
+                      const double held_above_goal_m = env.ObjectPose_W(object).p.z() - goal(env).p_WO.z();
+                      return target_at(std::min(0.3 * above_m, std::max(0.0, held_above_goal_m)))(env);
+                    },
+                    kClose, pos_tol_m, 0.03, 0, 40, 0.7});
+  } else {
+    plan.push_back({"align_" + object, target_at(0.3 * above_m), kClose, pos_tol_m, 0.03, 0, 40, 0.7});
+  }
   // Lowering aims `lower.press_m` below the goal and ends once the held object's frame is lower than
   // the goal by `lower.done_below_goal_m`: the hand presses rather than creeps, and the release
   // starts from a state the scene shows. (Ending on the distance to the goal, which a load-sagging

@@ -10,7 +10,7 @@ namespace flare::sim {
 
 // Place goals sit 4 mm above the rest height: press 12 mm below the goal and let go once the cube is
 // within 2 mm of resting on the one below.
-constexpr LowerStyle kStackLower{0.012, 0.002};
+constexpr LowerStyle kStackLower{0.012, 0.002, true};
 
 std::vector<Phase> StackPlan(const TaskSpec& spec, const Style& style) {
   Style st = style;

@@ -1,0 +1,58 @@
+#!/usr/bin/env bash
+# Reset pipeline stages 1-2 from the CLI: a tiny policy's rollouts are kept (states, observations,
+# actions) and every failure analysed by the oracle into the mined-failures file that stage 3
+# (`flare reset-assets --from`) reads. Bad input is refused by name.
+set -euo pipefail
+out="$1"
+rm -rf "$out" && mkdir -p "$out"
+flare="$FLARE_BIN/flare"
+
+"$flare" demos --task stack_three_d0 --n 2 --workers 1 --out "$out/demos.hdf5" > /dev/null 2>&1
+"$flare" train --data "$out/demos.hdf5" --out "$out/model" --steps 20 --batch 16 --hidden 16 --chunk 4 > /dev/null 2>&1
+"$flare" mine --task stack_three_d0 --model "$out/model" --adapter base --n 2 --workers 2 --out "$out/mine" \
+  2> /dev/null | tee "$out/mine.txt"
+grep -q "2 episodes (seeds 200000-200001)" "$out/mine.txt"
+
+/usr/bin/python3 - "$out/mine" <<'PY'
+import json, os, sys, h5py
+d = sys.argv[1]
+summary = json.load(open(os.path.join(d, "summary.json")))
+assert summary["episodes"] == 2 and summary["backend"] == "oracle" and summary["from_privileged_state"], summary
+lines = [json.loads(l) for l in open(os.path.join(d, "analyses.jsonl")) if l.strip()]
+assert len(lines) == summary["failures"] - summary["analysis_errors"], (len(lines), summary)
+resets = [json.loads(l) for l in open(os.path.join(d, "failures.jsonl")) if l.strip()]
+assert resets == [l for l in lines if l["analysis"]["recovery_strategy"] == "reset"], resets
+with h5py.File(os.path.join(d, "rollouts.hdf5"), "r") as f:
+    demos = sorted(f["data"].keys())
+    assert demos == ["demo_0", "demo_1"], demos
+    for name in demos:
+        g = f["data"][name]
+        assert g["states"].shape[0] == g["actions"].shape[0] > 0, name
+        assert g["actions"].shape[1] == 7
+    for l in lines:
+        assert l["task_id"] == "stack_three_d0"
+        assert l["demo"] in demos, l["demo"]
+        assert os.path.exists(os.path.join(d, l["dataset"])), l["dataset"]
+        assert l["analysis"]["backend"] == "oracle"
+print("mined", len(lines), "failures")
+PY
+
+# Stage 3 reads what stage 2 wrote (exit 3: the file parsed and held no reset failure to cut out,
+# which is what an untrained policy that never touches cube C leaves).
+set +e
+"$flare" reset-assets --task stack_three_d0 --from "$out/mine" --out "$out/assets" > "$out/assets.txt"; rc=$?
+set -e
+n_resets=$(grep -c . "$out/mine/failures.jsonl" || true)
+if [ "$n_resets" -eq 0 ]; then test "$rc" -eq 3; else test "$rc" -eq 0 -o "$rc" -eq 3; fi
+grep -q "failure assets of stack_three_d0" "$out/assets.txt"
+
+# Bad input.
+set +e
+"$flare" mine --task stack_three_d0 --model "$out/model" --n 0 --out "$out/bad" 2> "$out/err1.txt"; rc1=$?
+"$flare" mine --task stack_three_d0 --model "$out/model" --adapter nope --n 1 --out "$out/bad" 2> "$out/err2.txt"; rc2=$?
+"$flare" mine --task stack_three_d0 --model "$out/model" --backend telepathy --n 1 --out "$out/bad" 2> "$out/err3.txt"; rc3=$?
+set -e
+test "$rc1" -eq 2 && grep -q -- "--n, --workers and --frames_every must be at least 1" "$out/err1.txt"
+test "$rc2" -eq 1 && grep -q "adapter 'nope' is not loaded" "$out/err2.txt"
+test "$rc3" -ne 0 && grep -q "telepathy" "$out/err3.txt"
+echo "mine cli ok"
