@@ -3,6 +3,7 @@
 
 #include "absl/strings/str_format.h"
 #include "cli/cli.h"
+#include "core/sim/failure_asset.h"
 #include "core/common/stats.h"
 #include "core/policy/policy.h"
 #include "core/policy/runner.h"
@@ -12,7 +13,7 @@ namespace flare::cli {
 namespace {
 
 int RunRollout(const std::vector<std::string>& argv) {
-  auto args = ParseArgs(argv, {"task", "model", "adapter", "n", "video", "video_count", "seed", "exec", "workers", "threads", "trace", "ensemble"}, {});
+  auto args = ParseArgs(argv, {"task", "model", "adapter", "n", "video", "video_count", "seed", "exec", "workers", "threads", "trace", "ensemble", "reset_skill", "assets"}, {});
   auto fail = [](const absl::Status& s) {
     std::fprintf(stderr, "flare rollout: %s\n", s.ToString().c_str());
     return 1;
@@ -30,6 +31,22 @@ int RunRollout(const std::vector<std::string>& argv) {
   }
   auto spec = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), args->Get("task"));
   if (!spec.ok()) return fail(spec.status());
+  if (args->Has("reset_skill") != args->Has("assets")) {
+    return fail(absl::InvalidArgumentError("--reset_skill S and --assets DIR go together"));
+  }
+  if (args->Has("reset_skill")) {
+    // The skill's own randomised reset environment: failure scenes built from the mined assets,
+    // success by the skill's own condition (the paper's Table 4).
+    auto assets = sim::ReadFailureAssetDir(args->Get("assets"), spec->id, args->Get("reset_skill"));
+    if (!assets.ok()) return fail(assets.status());
+    if (assets->empty()) {
+      return fail(absl::NotFoundError(absl::StrCat("no failure assets of ", spec->id, " / ", args->Get("reset_skill"),
+                                                   " in ", args->Get("assets"))));
+    }
+    auto reset_spec = sim::MakeResetTaskSpec(*spec, args->Get("reset_skill"), *std::move(assets));
+    if (!reset_spec.ok()) return fail(reset_spec.status());
+    spec = std::move(reset_spec);
+  }
   policy::PolicyOptions po;
   po.num_threads = *threads;
   auto policy = policy::Policy::Load(args->Get("model"), po);
@@ -63,7 +80,7 @@ int RunRollout(const std::vector<std::string>& argv) {
 }
 
 const CommandRegistrar kReg("rollout",
-                            "rollout --task T --model DIR [--adapter NAME] [--n 50] [--video DIR] [--trace DIR] [--exec K] [--ensemble M] [--workers W]\n"
+                            "rollout --task T --model DIR [--adapter NAME] [--n 50] [--video DIR] [--trace DIR] [--exec K] [--ensemble M] [--reset_skill S --assets DIR] [--workers W]\n"
                             "                                 run a policy adapter in-process on the simulator; success rate with its Wilson interval",
                             &RunRollout);
 

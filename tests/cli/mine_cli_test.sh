@@ -46,8 +46,15 @@ n_resets=$(grep -c . "$out/mine/failures.jsonl" || true)
 if [ "$n_resets" -eq 0 ]; then test "$rc" -eq 3; else test "$rc" -eq 0 -o "$rc" -eq 3; fi
 grep -q "failure assets of stack_three_d0" "$out/assets.txt"
 
+# Stage 7b: a policy runs in a reset skill's own environment (failure scenes from assets).
+"$flare" reset-assets --task stack_three_d0 --synthetic 1 --skill cubeC --out "$out/syn" > /dev/null
+"$flare" rollout --task stack_three_d0 --reset_skill cubeC --assets "$out/syn/assets" --model "$out/model" \
+  --adapter base --n 1 2> /dev/null | tee "$out/reset_rollout.txt"
+grep -q "task stack_three_d0 adapter base: [01]/1 successes" "$out/reset_rollout.txt"
+
 # Bad input.
 set +e
+"$flare" rollout --task stack_three_d0 --reset_skill cubeC --model "$out/model" --n 1 2> "$out/err4.txt"; rc4=$?
 "$flare" mine --task stack_three_d0 --model "$out/model" --n 0 --out "$out/bad" 2> "$out/err1.txt"; rc1=$?
 "$flare" mine --task stack_three_d0 --model "$out/model" --adapter nope --n 1 --out "$out/bad" 2> "$out/err2.txt"; rc2=$?
 "$flare" mine --task stack_three_d0 --model "$out/model" --backend telepathy --n 1 --out "$out/bad" 2> "$out/err3.txt"; rc3=$?
@@ -55,4 +62,5 @@ set -e
 test "$rc1" -eq 2 && grep -q -- "--n, --workers and --frames_every must be at least 1" "$out/err1.txt"
 test "$rc2" -eq 1 && grep -q "adapter 'nope' is not loaded" "$out/err2.txt"
 test "$rc3" -ne 0 && grep -q "telepathy" "$out/err3.txt"
+test "$rc4" -ne 0 && grep -q -- "--reset_skill S and --assets DIR go together" "$out/err4.txt"
 echo "mine cli ok"
