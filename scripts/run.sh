@@ -4,7 +4,7 @@
 # and flare-arbiter (the oracle) on loopback, runs `flare eval` over gRPC and prints the results
 # table and where the report, plots and videos are. Environment knobs:
 #   FLARE_TASKS (default stack_d0), FLARE_TRIALS (default 10), FLARE_METHODS (default:
-#   base,retry, plus oracle where reset adapters are shipped), FLARE_MODEL (default models/vla_lowdim).
+#   base,retry, plus oracle where every reset skill of the tasks has a shipped adapter), FLARE_MODEL (default models/vla_lowdim).
 # Results accumulate in out/eval/results.sqlite; a rerun with the same model resumes (nothing is
 # counted twice). The scripted-expert demo recorder of the foundation is `build/bin/flare demos --all`.
 set -euo pipefail
@@ -17,7 +17,13 @@ TRIALS=${FLARE_TRIALS:-10}
 if [[ -z "${FLARE_METHODS:-}" ]]; then
   METHODS=base,retry
   all_reset=1
-  for t in ${TASKS//,/ }; do ls -d "$MODEL"/adapters/"${t}"_reset_* >/dev/null 2>&1 || all_reset=0; done
+  # oracle (FLARE with the oracle monitor) runs where every reset skill of the task has its adapter;
+  # a task without reset skills (stack_d0) qualifies: the monitor runs and has nothing to reset.
+  for t in ${TASKS//,/ }; do
+    for o in $(/usr/bin/python3 -c "import json,sys; print(' '.join(s['object'] for s in json.load(open(sys.argv[1]))['reset_skills']))" "configs/tasks/$t.json"); do
+      [[ -d "$MODEL/adapters/${t}_reset_$o" ]] || all_reset=0
+    done
+  done
   [[ $all_reset == 1 ]] && METHODS=base,retry,oracle
 else
   METHODS=$FLARE_METHODS
@@ -32,6 +38,8 @@ $BIN/flare-sim --host 127.0.0.1 --port "$S1" --metrics_port 0 >out/eval/logs/sim
 $BIN/flare-sim --host 127.0.0.1 --port "$S2" --metrics_port 0 >out/eval/logs/sim2.log 2>&1 & PIDS+=($!)
 $BIN/flare-policy --host 127.0.0.1 --port "$P" --metrics_port 0 --model "$MODEL" >out/eval/logs/policy.log 2>&1 & PIDS+=($!)
 $BIN/flare-arbiter --host 127.0.0.1 --port "$A" --metrics_port 0 >out/eval/logs/arbiter.log 2>&1 & PIDS+=($!)
-ID="main-$(cat "$MODEL"/model.safetensors "$MODEL"/adapters/*/adapter_model.safetensors 2>/dev/null | sha1sum | cut -c1-8)"
+# The evaluation id names the model and the spec, so a rerun of the same job resumes and a changed
+# one starts its own evaluation.
+ID="main-$( (cat "$MODEL"/model.safetensors "$MODEL"/adapters/*/adapter_model.safetensors 2>/dev/null; echo "$TASKS $METHODS $TRIALS") | sha1sum | cut -c1-8)"
 $BIN/flare eval --tasks "$TASKS" --methods "$METHODS" --trials "$TRIALS" --concurrency 2 --videos 1 \
   --sim "127.0.0.1:$S1,127.0.0.1:$S2" --policy "127.0.0.1:$P" --arbiter "127.0.0.1:$A" --out out/eval --id "$ID"

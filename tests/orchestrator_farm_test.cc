@@ -197,7 +197,14 @@ TEST(FarmTest, InvalidSpecsAreRejectedBeforeAnythingRuns) {
   EXPECT_EQ(st.code(), absl::StatusCode::kInvalidArgument);
   EXPECT_NE(st.message().find("flare"), std::string::npos);
   s.adapters["stack_d0"][Method::kFlare] = {"stack_d0_retry", {}};
-  EXPECT_NE(ValidateSpec(s, dir, links).message().find("reset adapters"), std::string::npos);
+  // stack_d0 has no reset skills: the monitor runs with nothing to reset.
+  EXPECT_TRUE(ValidateSpec(s, dir, links).ok());
+  // coffee_d0 has two: flare without any reset adapter is refused by name.
+  s.task_ids = {"coffee_d0"};
+  for (Method m : s.methods) s.adapters["coffee_d0"][m] = {"coffee_d0_retry", {}};
+  st = ValidateSpec(s, dir, links);
+  EXPECT_EQ(st.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(st.message().find("needs reset adapters"), std::string::npos) << st.message();
   s = SmallSpec("bad");
   links.check_adapter = [](const std::string& id) {
     return id == "stack_d0_base" ? absl::NotFoundError("adapter 'stack_d0_base' is not loaded") : absl::OkStatus();

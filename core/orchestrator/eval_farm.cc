@@ -127,7 +127,8 @@ absl::Status ValidateSpec(const EvalSpec& spec, const std::string& config_dir, c
         return absl::InvalidArgumentError(absl::StrCat("method '", MethodName(m), "' on task '", task,
                                                        "' has no task adapter"));
       }
-      if (MethodUsesMonitor(m) && a->reset_adapter_ids.empty()) {
+      // A task without reset skills (stack_d0) runs the monitor with nothing to reset.
+      if (MethodUsesMonitor(m) && !ts->reset_skills.empty() && a->reset_adapter_ids.empty()) {
         return absl::InvalidArgumentError(absl::StrCat("method '", MethodName(m), "' on task '", task,
                                                        "' needs reset adapters and has none"));
       }
