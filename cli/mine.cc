@@ -23,6 +23,7 @@
 #include "core/data/hdf5_writer.h"
 #include "core/policy/policy.h"
 #include "core/policy/runner.h"
+#include "core/reset/demos.h"
 #include "core/reset/mining.h"
 #include "core/sim/env.h"
 #include "core/sim/task_spec.h"
@@ -195,7 +196,7 @@ int RunMine(const std::vector<std::string>& argv) {
   const double rollout_s = NowS() - t0;
 
   data::DatasetWriterOptions wo;
-  wo.env_name = spec->id;
+  wo.env_name = reset::EnvNameOf(spec->id);  // robomimic env_args.env_name, e.g. "StackThree_D0"
   wo.task_id = spec->id;
   wo.env_kwargs_json = sim::EnvKwargsJson(*spec);
   wo.overwrite = true;

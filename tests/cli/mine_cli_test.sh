@@ -29,6 +29,7 @@ with h5py.File(os.path.join(d, "rollouts.hdf5"), "r") as f:
         g = f["data"][name]
         assert g["states"].shape[0] == g["actions"].shape[0] > 0, name
         assert g["actions"].shape[1] == 7
+    assert json.loads(f["data"].attrs["env_args"])["env_name"] == "StackThree_D0"
     for l in lines:
         assert l["task_id"] == "stack_three_d0"
         assert l["demo"] in demos, l["demo"]
