@@ -8,6 +8,7 @@
 #include <thread>
 
 #include "absl/strings/str_cat.h"
+#include "core/augment/source.h"
 #include "core/common/clock.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
@@ -24,23 +25,6 @@ namespace {
 
 using ::flare::NowS;
 
-// robomimic-style environment names, e.g. "Coffee_D0".
-std::string EnvName(const std::string& task_id) {
-  std::string out;
-  bool up = true;
-  for (char c : task_id) {
-    if (c == '_') {
-      up = true;
-      continue;
-    }
-    out += up ? static_cast<char>(std::toupper(c)) : c;
-    up = false;
-  }
-  if (out.size() >= 2 && (out.substr(out.size() - 2) == "D0" || out.substr(out.size() - 2) == "D1")) {
-    out.insert(out.size() - 2, "_");
-  }
-  return out;
-}
 
 // Records one expert episode into `rec`; returns whether it succeeded.
 absl::StatusOr<bool> RecordEpisode(sim::Env& env, uint64_t seed, bool images, data::EpisodeRecord* rec,
@@ -108,7 +92,7 @@ int Fail(const absl::Status& s) {
 // Writer options for a task's demo file in the robomimic layout.
 data::DatasetWriterOptions WriterOptions(const sim::TaskSpec& spec, bool images, bool overwrite) {
   data::DatasetWriterOptions wo;
-  wo.env_name = EnvName(spec.id);
+  wo.env_name = augment::EnvNameFromTaskId(spec.id);
   wo.task_id = spec.id;
   wo.env_kwargs_json = absl::StrCat("{\"task_id\": \"", spec.id, "\", \"control_freq\": 20, \"horizon\": ",
                                     spec.horizon_steps, ", \"controller\": \"OSC_POSE\"}");

@@ -15,6 +15,7 @@
 #include "absl/strings/str_format.h"
 #include "cli/arbiter_flags.h"
 #include "cli/cli.h"
+#include "core/augment/source.h"
 #include "core/arbiter/arbiter.h"
 #include "core/arbiter/backends.h"
 #include "core/arbiter/episode_io.h"
@@ -23,7 +24,6 @@
 #include "core/data/hdf5_writer.h"
 #include "core/policy/policy.h"
 #include "core/policy/runner.h"
-#include "core/reset/demos.h"
 #include "core/reset/mining.h"
 #include "core/sim/env.h"
 #include "core/sim/task_spec.h"
@@ -196,7 +196,7 @@ int RunMine(const std::vector<std::string>& argv) {
   const double rollout_s = NowS() - t0;
 
   data::DatasetWriterOptions wo;
-  wo.env_name = reset::EnvNameOf(spec->id);  // robomimic env_args.env_name, e.g. "StackThree_D0"
+  wo.env_name = augment::EnvNameFromTaskId(spec->id);  // robomimic env_args.env_name, e.g. "StackThree_D0"
   wo.task_id = spec->id;
   wo.env_kwargs_json = sim::EnvKwargsJson(*spec);
   wo.overwrite = true;

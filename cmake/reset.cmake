@@ -9,7 +9,7 @@ target_sources(flare_sim PRIVATE
 add_library(flare_reset STATIC
   core/reset/mining.cc
   core/reset/demos.cc)
-target_link_libraries(flare_reset PUBLIC flare_sim flare_data flare_arbiter nlohmann_json::nlohmann_json
+target_link_libraries(flare_reset PUBLIC flare_sim flare_data flare_arbiter flare_augment nlohmann_json::nlohmann_json
   absl::strings absl::str_format)
 
 list(APPEND FLARE_CLI_SOURCES cli/reset.cc)

@@ -4,6 +4,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "core/augment/source.h"
 #include "core/common/clock.h"
 #include "core/common/status_macros.h"
 #include "core/data/hdf5_writer.h"
@@ -38,23 +39,6 @@ data::EpisodeRecord EpisodeRecorder::Finish(const sim::Env& env, bool success) {
   return std::move(rec_);
 }
 
-std::string EnvNameOf(const std::string& task_id) {
-  std::string out;
-  bool up = true;
-  for (char c : task_id) {
-    if (c == '_') {
-      up = true;
-      continue;
-    }
-    out += up ? static_cast<char>(std::toupper(static_cast<unsigned char>(c))) : c;
-    up = false;
-  }
-  if (out.size() >= 2 && (out.substr(out.size() - 2) == "D0" || out.substr(out.size() - 2) == "D1")) {
-    out.insert(out.size() - 2, "_");
-  }
-  return out;
-}
-
 namespace {
 // First t >= 1 with signal[t - 1] == 0 and signal[t] == 1, else -1 (augment's segmentation rule).
 int FirstRise(const std::vector<int>& s) {
@@ -76,7 +60,7 @@ absl::StatusOr<DemoStats> RecordResetDemos(const sim::TaskSpec& spec, const Demo
   std::unique_ptr<data::DatasetWriter> writer;
   if (!o.out_path.empty()) {
     data::DatasetWriterOptions wo;
-    wo.env_name = EnvNameOf(spec.id);
+    wo.env_name = augment::EnvNameFromTaskId(spec.id);
     wo.task_id = spec.id;
     wo.env_kwargs_json = sim::EnvKwargsJson(spec);
     wo.overwrite = o.overwrite;

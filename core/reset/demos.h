@@ -52,8 +52,6 @@ struct DemoOptions {
   bool images = false;
 };
 
-// The environment name of a task id in robomimic's style ("coffee_d0" -> "Coffee_D0").
-std::string EnvNameOf(const std::string& task_id);
 
 // Runs the skill's expert on failure scenes. `reset_spec` must be a reset skill's environment
 // (sim::MakeResetTaskSpec) with assets. Errors: INVALID_ARGUMENT for a task spec without a reset

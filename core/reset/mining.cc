@@ -14,6 +14,7 @@
 #include "absl/strings/strip.h"
 #include "core/arbiter/episode_io.h"
 #include "core/arbiter/parse.h"
+#include "core/augment/source.h"
 #include "core/common/status_macros.h"
 #include "core/data/hdf5_writer.h"
 #include "core/reset/demos.h"
@@ -261,7 +262,7 @@ absl::StatusOr<std::vector<MinedFailure>> MakeSyntheticFailures(const sim::TaskS
   ASSIGN_OR_RETURN(auto env, sim::Env::Create(spec));
   const std::string dataset = (fs::path(out_dir) / "rollouts.hdf5").string();
   data::DatasetWriterOptions wo;
-  wo.env_name = EnvNameOf(spec.id);
+  wo.env_name = augment::EnvNameFromTaskId(spec.id);
   wo.task_id = spec.id;
   wo.env_kwargs_json = sim::EnvKwargsJson(spec);
   wo.overwrite = true;
