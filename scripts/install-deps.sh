@@ -15,7 +15,7 @@ PKGS=(
   python3-h5py python3-numpy python3-pytest python3-grpcio python3-protobuf
   python3-matplotlib jupyter-nbconvert python3-nbclient python3-ipykernel
   ffmpeg
-  prometheus docker-compose python3-yaml openssl
+  prometheus docker-compose python3-yaml openssl libssl-dev
 )
 # libtorch is large; later issues need it. FLARE_SKIP_TORCH=1 leaves it out.
 if [[ "${FLARE_SKIP_TORCH:-0}" != "1" ]]; then PKGS+=(libtorch-dev); fi
