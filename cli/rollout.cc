@@ -13,7 +13,7 @@ namespace flare::cli {
 namespace {
 
 int RunRollout(const std::vector<std::string>& argv) {
-  auto args = ParseArgs(argv, {"task", "model", "adapter", "n", "video", "video_count", "seed", "exec", "workers", "threads", "trace", "ensemble", "reset_skill", "assets"}, {});
+  auto args = ParseArgs(argv, {"task", "model", "adapter", "n", "video", "video_count", "seed", "exec", "workers", "threads", "trace", "ensemble", "reset_skill", "assets", "trace_count"}, {});
   auto fail = [](const absl::Status& s) {
     std::fprintf(stderr, "flare rollout: %s\n", s.ToString().c_str());
     return 1;
@@ -60,6 +60,9 @@ int RunRollout(const std::vector<std::string>& argv) {
   ro.video_dir = args->Get("video");
   ro.video_count = *video_count;
   ro.trace_dir = args->Get("trace");
+  auto trace_count = args->GetInt("trace_count", ro.trace_count);
+  if (!trace_count.ok()) return fail(trace_count.status());
+  ro.trace_count = *trace_count;
   auto ensemble = args->GetDouble("ensemble", -1);
   if (!ensemble.ok()) return fail(ensemble.status());
   ro.ensemble_m = *ensemble;

@@ -14,7 +14,7 @@ int RunTrain(const std::vector<std::string>& argv) {
   auto args = ParseArgs(argv,
                         {"data", "out", "backbone", "adapter", "rank", "alpha", "dropout", "steps", "batch", "lr",
                          "seed", "threads", "checkpoint_every", "eval_every", "hidden", "chunk", "max_demos",
-                         "instruction", "reset_object", "lr_schedule", "obs_mode", "cameras", "image_size"},
+                         "instruction", "reset_object", "lr_schedule", "obs_mode", "cameras", "image_size", "near_field_m", "head", "flow_steps"},
                         {"no_resume"});
   if (!args.ok()) {
     std::fprintf(stderr, "flare train: %s\n", args.status().ToString().c_str());
@@ -30,6 +30,7 @@ int RunTrain(const std::vector<std::string>& argv) {
   o.lr_schedule = args->Get("lr_schedule", "constant");
   // rgb: a small CNN per camera + proprio (the data must hold images: `flare demos --images`).
   o.model.obs_mode = args->Get("obs_mode", "low_dim");
+  o.model.head = args->Get("head", o.model.head);
   for (absl::string_view c : absl::StrSplit(args->Get("cameras"), ',', absl::SkipEmpty())) o.model.cameras.emplace_back(c);
   o.resume = !args->Has("no_resume");
   struct IntOpt {
@@ -40,7 +41,7 @@ int RunTrain(const std::vector<std::string>& argv) {
                     IntOpt{"threads", &o.num_threads}, IntOpt{"checkpoint_every", &o.checkpoint_every},
                     IntOpt{"eval_every", &o.eval_every}, IntOpt{"hidden", &o.model.hidden},
                     IntOpt{"chunk", &o.model.chunk}, IntOpt{"max_demos", &o.max_demos},
-                    IntOpt{"image_size", &o.model.image_size}}) {
+                    IntOpt{"image_size", &o.model.image_size}, IntOpt{"flow_steps", &o.model.flow_steps}}) {
     auto v = args->GetInt(io.key, *io.out);
     if (!v.ok()) {
       std::fprintf(stderr, "flare train: %s\n", v.status().ToString().c_str());
@@ -52,7 +53,8 @@ int RunTrain(const std::vector<std::string>& argv) {
   auto lr = args->GetDouble("lr", o.lr);
   auto alpha = args->GetDouble("alpha", 2.0 * o.rank);
   auto dropout = args->GetDouble("dropout", o.lora_dropout);
-  for (const absl::Status& s : {seed.status(), lr.status(), alpha.status(), dropout.status()}) {
+  auto near_field = args->GetDouble("near_field_m", o.model.near_field_m);
+  for (const absl::Status& s : {seed.status(), lr.status(), alpha.status(), dropout.status(), near_field.status()}) {
     if (!s.ok()) {
       std::fprintf(stderr, "flare train: %s\n", s.ToString().c_str());
       return 2;
@@ -62,6 +64,7 @@ int RunTrain(const std::vector<std::string>& argv) {
   o.lr = *lr;
   o.alpha = *alpha;
   o.lora_dropout = *dropout;
+  o.model.near_field_m = *near_field;
   if (o.model.obs_mode != "low_dim" && o.model.obs_mode != "rgb") {
     std::fprintf(stderr, "flare train: --obs_mode must be low_dim or rgb\n");
     return 2;
@@ -92,7 +95,8 @@ int RunTrain(const std::vector<std::string>& argv) {
 
 const CommandRegistrar kReg("train",
                             "train --data A.hdf5[,B.hdf5] --out DIR [--backbone DIR --adapter NAME --rank R] [--steps N] [--lr R --lr_schedule constant|cosine]\n"
-                            "                                 [--obs_mode low_dim|rgb --cameras A,B --image_size 84]\n"
+                            "                                 [--obs_mode low_dim|rgb --cameras A,B --image_size 84] [--near_field_m 0.02]\n"
+                            "                                 [--head regression|flow --flow_steps 10]\n"
                             "                                 train the policy backbone, or a LoRA adapter on a frozen backbone",
                             &RunTrain);
 

@@ -89,5 +89,72 @@ TEST(FeaturesTest, ModelConfigRoundTripsAndRejectsBadNormalisation) {
   EXPECT_THAT(std::string(ParseModelConfig("{\"obs_mode\": \"rgb\"}", "cfg").status().message()), HasSubstr("obs_mode"));
 }
 
+TEST(FeaturesTest, NearFieldAppendsSaturatedRelativePositionsPerSlot) {
+  auto f = LowDimFeatures(Obs(), 2, 0.02);
+  ASSERT_TRUE(f.ok()) << f.status();
+  ModelConfig c;
+  c.max_objects = 2;
+  c.near_field_m = 0.02;
+  ASSERT_EQ(static_cast<int>(f->size()), c.FeatureDim());
+  EXPECT_EQ(c.FeatureDim(), 15 + 19 * 2);
+  const float* slot = f->data() + 15;
+  // The object is 0.2 m ahead in x (saturated), level in y (0) and 0.2 m below in z.
+  EXPECT_NEAR(slot[16], std::tanh(0.2 / 0.02), 1e-6);
+  EXPECT_NEAR(slot[17], 0.0, 1e-6);
+  EXPECT_NEAR(slot[18], std::tanh(-0.2 / 0.02), 1e-6);
+  auto o = Obs();
+  o["object"][1] = 0.205;  // 5 mm off in y: resolved, not saturated
+  f = LowDimFeatures(o, 2, 0.02);
+  ASSERT_TRUE(f.ok());
+  EXPECT_NEAR((*f)[15 + 17], std::tanh(0.005 / 0.02), 1e-6);
+  for (int i = 15 + 19; i < c.FeatureDim(); ++i) EXPECT_EQ((*f)[i], 0.0f) << "unused slot " << i;
+}
+
+ModelConfig ConfigWithNorm(const std::string& head, double near_field_m) {
+  ModelConfig c;
+  c.max_objects = 1;
+  c.head = head;
+  c.near_field_m = near_field_m;
+  c.flow_steps = 7;
+  c.norm.obs_mean.assign(c.FeatureDim(), 0.5f);
+  c.norm.obs_std.assign(c.FeatureDim(), 2.0f);
+  c.norm.act_mean.assign(7, 0.0f);
+  c.norm.act_std.assign(7, 1.0f);
+  return c;
+}
+
+TEST(FeaturesTest, FlowHeadAndNearFieldRoundTrip) {
+  auto back = ParseModelConfig(ModelConfigToJson(ConfigWithNorm("flow", 0.015)), "cfg");
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_EQ(back->head, "flow");
+  EXPECT_EQ(back->flow_steps, 7);
+  EXPECT_DOUBLE_EQ(back->near_field_m, 0.015);
+  EXPECT_EQ(back->FlowInputDim(), back->chunk * 7 + ModelConfig::kFlowTimeFeatures);
+  // A config written before either existed reads as regression without the near field.
+  auto old = ParseModelConfig(ModelConfigToJson(ConfigWithNorm("regression", 0)), "cfg");
+  ASSERT_TRUE(old.ok()) << old.status();
+  EXPECT_EQ(old->near_field_m, 0);
+  EXPECT_EQ(old->FlowInputDim(), 0);
+}
+
+TEST(FeaturesTest, RejectsUnknownHeadBadFlowStepsAndBadNearField) {
+  std::string text = ModelConfigToJson(ConfigWithNorm("flow", 0.02));
+  auto with = [&](const std::string& from, const std::string& to) {
+    std::string t = text;
+    const size_t at = t.find(from);
+    EXPECT_NE(at, std::string::npos) << from;
+    return t.replace(at, from.size(), to);
+  };
+  auto r = ParseModelConfig(with("\"head\": \"flow\"", "\"head\": \"diffusion\""), "cfg");
+  EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(r.status().message()), HasSubstr("head must be \"regression\" or \"flow\""));
+  r = ParseModelConfig(with("\"flow_steps\": 7", "\"flow_steps\": 0"), "cfg");
+  EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(r.status().message()), HasSubstr("flow_steps must be an integer in [1, 1000]"));
+  r = ParseModelConfig(with("\"near_field_m\": 0.02", "\"near_field_m\": -1"), "cfg");
+  EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(r.status().message()), HasSubstr("near_field_m must be a number in [0, 1]"));
+}
+
 }  // namespace
 }  // namespace flare::policy

@@ -115,6 +115,45 @@ TEST_F(TrainedModel, CosineScheduleFitsTheDataToo) {
   EXPECT_LT(r->final_loss, 0.35 * r->first_loss) << r->first_loss << " -> " << r->final_loss;
 }
 
+TEST_F(TrainedModel, FlowHeadFitsTheDataAndAnObservationAlwaysGivesTheSameChunk) {
+  const std::string dir = Fresh("flow");
+  TrainOptions o = SmallOptions(*data_, dir, 800);
+  o.model.head = "flow";
+  o.model.flow_steps = 8;
+  auto r = Train(o);
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_LT(r->final_loss, 0.35 * r->first_loss) << r->first_loss << " -> " << r->final_loss;
+  auto policy = Policy::Load(dir);
+  ASSERT_TRUE(policy.ok()) << policy.status();
+  EXPECT_EQ((*policy)->config().head, "flow");
+  double err = 0;
+  for (double x : {-0.2, 0.0, 0.2}) {
+    InferRequest q = Request(kBaseAdapterId, x);
+    auto a = (*policy)->Infer(q);
+    ASSERT_TRUE(a.ok()) << a.status();
+    // In a batch with another row, the same request gets the same chunk: its noise is its own.
+    auto batch = (*policy)->InferBatch({Request(kBaseAdapterId, 0.1), q});
+    ASSERT_TRUE(batch[1].ok());
+    for (int k = 0; k < 3; ++k)
+      for (int d = 0; d < 7; ++d) ASSERT_NEAR(a->chunk[k][d], batch[1]->chunk[k][d], 1e-5);
+    sim::Observation obs;
+    obs.low_dim = q.low_dim;
+    const sim::Action want = SyntheticAction(obs, 0.0);
+    for (int k = 0; k < 3; ++k) err = std::max(err, std::fabs(a->chunk[0][k] - want[k]));
+  }
+  // The masked steps' 0.9 is not learned here either; sampling adds a little spread over regression.
+  EXPECT_LT(err, 0.2);
+}
+
+TEST_F(TrainedModel, UnknownHeadIsRejectedBeforeAnyWork) {
+  TrainOptions o = SmallOptions(*data_, Fresh("bad_head"), 10);
+  o.model.head = "diffusion";
+  auto r = Train(o);
+  ASSERT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(r.status().message(), HasSubstr("\"diffusion\""));
+  EXPECT_FALSE(fs::exists(o.out_dir + "/model.safetensors"));
+}
+
 TEST_F(TrainedModel, AdapterTrainsOnTheFrozenBackboneAndLoads) {
   EXPECT_LT(adapter_report_->final_loss, 0.5 * adapter_report_->first_loss);
   EXPECT_EQ(adapter_report_->trainable_parameters, 4 * ((128 + 64) + (64 + 64) + (64 + 64) + (64 + 21)));

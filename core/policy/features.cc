@@ -45,7 +45,10 @@ absl::StatusOr<ModelConfig> ParseModelConfig(const std::string& json_text, const
   }
   c.obs_mode = j["obs_mode"].get<std::string>();
   if (auto s = ParseRgbConfig(json_text, source, &c); !s.ok()) return s;
-  if (!j.contains("head") || j["head"] != "regression") return bad("head must be \"regression\"");
+  if (!j.contains("head") || (j["head"] != "regression" && j["head"] != "flow")) {
+    return bad("head must be \"regression\" or \"flow\"");
+  }
+  c.head = j["head"].get<std::string>();
   for (auto [key, lo, hi, out] : std::vector<std::tuple<const char*, int, int, int*>>{
            {"max_objects", c.obs_mode == "rgb" ? 0 : 1, c.obs_mode == "rgb" ? 0 : 16, &c.max_objects},  // rgb: 0
            {"hidden", 8, 4096, &c.hidden}, {"lang_dim", 8, 1024, &c.lang_dim},
@@ -53,6 +56,16 @@ absl::StatusOr<ModelConfig> ParseModelConfig(const std::string& json_text, const
            {"vocab_size", 4, 1 << 20, &c.vocab_size}, {"max_tokens", 2, 256, &c.max_tokens},
            {"chunk", 1, 128, &c.chunk}, {"action_dim", 7, 7, &c.action_dim}}) {
     if (auto s = get_int(key, lo, hi, out); !s.ok()) return s;
+  }
+  if (c.head == "flow") {
+    if (auto s = get_int("flow_steps", 1, 1000, &c.flow_steps); !s.ok()) return s;
+  }
+  if (j.contains("near_field_m")) {
+    if (!j["near_field_m"].is_number() || !(j["near_field_m"].get<double>() >= 0) || j["near_field_m"].get<double>() > 1) {
+      return bad(absl::StrCat("near_field_m must be a number in [0, 1] metres (got ", j["near_field_m"].dump(), ")"));
+    }
+    c.near_field_m = j["near_field_m"].get<double>();
+    if (c.obs_mode == "rgb" && c.near_field_m > 0) return bad("near_field_m needs object poses (obs_mode low_dim)");
   }
   if (c.lang_dim % c.lang_heads != 0) return bad("lang_dim must be a multiple of lang_heads");
   if (!j.contains("normalization") || !j["normalization"].is_object()) return bad("missing normalization");
@@ -86,6 +99,8 @@ std::string ModelConfigToJson(const ModelConfig& c) {
             {"normalization",
              {{"obs_mean", c.norm.obs_mean}, {"obs_std", c.norm.obs_std},
               {"act_mean", c.norm.act_mean}, {"act_std", c.norm.act_std}}}};
+  if (c.near_field_m > 0) j["near_field_m"] = c.near_field_m;
+  if (c.head == "flow") j["flow_steps"] = c.flow_steps;
   if (c.obs_mode == "rgb") {
     j["cameras"] = c.cameras;
     j["image_size"] = c.image_size;
@@ -94,7 +109,7 @@ std::string ModelConfigToJson(const ModelConfig& c) {
 }
 
 absl::StatusOr<std::vector<float>> LowDimFeatures(const std::map<std::string, std::vector<double>>& low_dim,
-                                                  int max_objects) {
+                                                  int max_objects, double near_field_m) {
   auto get = [&](const char* key, size_t size) -> absl::StatusOr<const std::vector<double>*> {
     auto it = low_dim.find(key);
     if (it == low_dim.end()) return absl::InvalidArgumentError(absl::StrCat("observation lacks low_dim key '", key, "'"));
@@ -126,7 +141,8 @@ absl::StatusOr<std::vector<float>> LowDimFeatures(const std::map<std::string, st
                                                    " objects; the model has ", max_objects, " slots"));
   }
   std::vector<float> f;
-  f.reserve(15 + 16 * max_objects);
+  const int per_object = ModelConfig::PerObjectFeatures(near_field_m);
+  f.reserve(15 + per_object * max_objects);
   for (double v : **pos) f.push_back(static_cast<float>(v));
   for (double v : **quat) f.push_back(static_cast<float>(v));
   for (double v : **grip) f.push_back(static_cast<float>(v));
@@ -147,8 +163,11 @@ absl::StatusOr<std::vector<float>> LowDimFeatures(const std::map<std::string, st
       for (int k = 0; k < 7; ++k) f.push_back(static_cast<float>(p[k]));
       for (int k = 0; k < 3; ++k) f.push_back(static_cast<float>(p[k] - (**pos)[k]));
       fourier(HeadingOfQuatXyzw(p + 3) - eef_yaw_rad);
+      if (near_field_m > 0) {
+        for (int k = 0; k < 3; ++k) f.push_back(static_cast<float>(std::tanh((p[k] - (**pos)[k]) / near_field_m)));
+      }
     } else {
-      f.insert(f.end(), 16, 0.0f);
+      f.insert(f.end(), per_object, 0.0f);
     }
   }
   return f;

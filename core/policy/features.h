@@ -36,10 +36,23 @@ struct ModelConfig {
   int max_tokens = 16;
   int chunk = 10;                    // K: actions predicted per inference
   int action_dim = 7;
-  std::string head = "regression";   // the action head; see docs/policy.md for the choice
+  // The action head (docs/policy.md has the measured choice): "regression" (L1 on the chunk) or
+  // "flow" (flow matching as in pi0: the trunk and head also take a noisy chunk and the flow time,
+  // predict the velocity towards the data, and inference integrates flow_steps Euler steps from noise).
+  std::string head = "regression";
+  int flow_steps = 10;
+  // When > 0, each object slot also carries tanh(relative position / near_field_m): millimetre
+  // resolution where a grasp or an insertion needs it (docs/policy.md). 0 (configs without the key,
+  // models trained before it existed) leaves the feature out.
+  double near_field_m = 0;
   Normalizer norm;
 
-  int FeatureDim() const { return 15 + 16 * max_objects; }
+  // Inputs the flow head adds to trunk.fc0: the noisy chunk (K x 7) and the flow time's sinusoidal
+  // embedding (kFlowTimeFeatures); 0 for regression.
+  static constexpr int kFlowTimeFeatures = 32;
+  int FlowInputDim() const { return head == "flow" ? chunk * action_dim + kFlowTimeFeatures : 0; }
+  int FeatureDim() const { return 15 + PerObjectFeatures(near_field_m) * max_objects; }
+  static int PerObjectFeatures(double near_field_m) { return near_field_m > 0 ? 19 : 16; }
   // Linear layers LoRA adapts (the trunk and the action head), PEFT module paths.
   static std::vector<std::string> LoraTargets();
 };
@@ -53,10 +66,11 @@ std::string ModelConfigToJson(const ModelConfig& config);
 // gripper's heading as sin/cos of 1x, 2x, 4x its yaw (6), then per object slot its position (3),
 // quaternion (4), position relative to the end effector (3) and sin/cos of 1x, 2x, 4x its yaw
 // relative to the gripper's (6), taken from `object` (7 values per object, as the simulator
-// concatenates them).
+// concatenates them); with near_field_m > 0, then tanh(position relative to the end effector /
+// near_field_m) (3).
 // INVALID_ARGUMENT naming the key: missing, wrong size, more objects than slots, or non-finite values.
 absl::StatusOr<std::vector<float>> LowDimFeatures(const std::map<std::string, std::vector<double>>& low_dim,
-                                                  int max_objects);
+                                                  int max_objects, double near_field_m = 0);
 
 // The world-frame yaw of a body's x axis, from a quaternion stored x, y, z, w (robomimic's order).
 double HeadingOfQuatXyzw(const double* q_xyzw);

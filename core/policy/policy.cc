@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <chrono>
 #include <filesystem>
+#include <random>
 
 #include "absl/strings/str_cat.h"
 #include "absl/synchronization/mutex.h"
@@ -17,6 +18,22 @@ namespace flare::policy {
 namespace {
 
 namespace fs = std::filesystem;
+
+// The flow head's starting noise for one request: standard normal values from a generator seeded by
+// the request's features and instruction, so the same observation always gives the same chunk (a
+// rollout is reproducible from its seed, as with the regression head) whatever batch it shares.
+void FlowNoiseForRequest(const std::vector<float>& features, const std::string& instruction, float* out, int64_t n) {
+  uint64_t h = 1469598103934665603ull;
+  auto mix = [&h](const void* data, size_t bytes) {
+    const auto* p = static_cast<const unsigned char*>(data);
+    for (size_t i = 0; i < bytes; ++i) h = (h ^ p[i]) * 1099511628211ull;
+  };
+  mix(features.data(), features.size() * sizeof(float));
+  mix(instruction.data(), instruction.size());
+  std::mt19937_64 rng(h);
+  std::normal_distribution<float> normal(0.0f, 1.0f);
+  for (int64_t i = 0; i < n; ++i) out[i] = normal(rng);
+}
 using internal::AdapterRows;
 using internal::TorchAdapter;
 using internal::VlaNet;
@@ -232,7 +249,7 @@ std::vector<absl::StatusOr<InferResult>> Policy::InferBatch(const std::vector<In
     }
     auto f = impl_->ts ? impl_->ts->Features(r.low_dim)
              : rgb     ? ProprioFeatures(r.low_dim)
-                       : LowDimFeatures(r.low_dim, c.max_objects);
+                       : LowDimFeatures(r.low_dim, c.max_objects, c.near_field_m);
     if (!f.ok()) {
       results[i] = f.status();
       continue;
@@ -298,7 +315,13 @@ std::vector<absl::StatusOr<InferResult>> Policy::InferBatch(const std::vector<In
     {
       absl::ReaderMutexLock l(&impl_->net_mu);
       const torch::Tensor images = rgb ? internal::ImagesToTensor(pixels.data(), n, c) : torch::Tensor();
-      y = impl_->net->Forward(x, images, lang, adapter_rows, false);
+      torch::Tensor noise;
+      if (c.head == "flow") {
+        const int64_t KA = static_cast<int64_t>(c.chunk) * c.action_dim;
+        noise = torch::empty({n, KA}, torch::kFloat);
+        for (int64_t i = 0; i < n; ++i) FlowNoiseForRequest(feats[i], instructions[i], noise.data_ptr<float>() + i * KA, KA);
+      }
+      y = impl_->net->Forward(x, images, lang, adapter_rows, false, noise);
     }
     y = (y * impl_->act_std + impl_->act_mean).clamp(-1.0, 1.0).contiguous();
     const double dt = NowS() - t0;

@@ -83,7 +83,7 @@ absl::Status LoadData(const TrainOptions& o, const ModelConfig& config, Data* d)
       const int64_t n = static_cast<int64_t>(rec->actions.size());
       for (int64_t t = 0; t < n; ++t) {
         const sim::Observation& obs = rec->observations[t];
-        auto f = config.obs_mode == "rgb" ? ProprioFeatures(obs.low_dim) : LowDimFeatures(obs.low_dim, config.max_objects);
+        auto f = config.obs_mode == "rgb" ? ProprioFeatures(obs.low_dim) : LowDimFeatures(obs.low_dim, config.max_objects, config.near_field_m);
         if (!f.ok()) return absl::InvalidArgumentError(absl::StrCat(path, " ", names[i], " step ", t, ": ", f.status().message()));
         if (config.obs_mode == "rgb") {
           if (auto st = AppendCameraImages(obs.images, config, &s.images); !st.ok()) {
@@ -188,6 +188,18 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
   if (o.lr_schedule != "constant" && o.lr_schedule != "cosine") {
     return absl::InvalidArgumentError(absl::StrCat("lr schedule must be \"constant\" or \"cosine\", got \"", o.lr_schedule, "\""));
   }
+  if (!adapter_mode && o.model.head != "regression" && o.model.head != "flow") {
+    return absl::InvalidArgumentError(absl::StrCat("head must be \"regression\" or \"flow\", got \"", o.model.head, "\""));
+  }
+  if (!adapter_mode && o.model.head == "flow" && (o.model.flow_steps < 1 || o.model.flow_steps > 1000)) {
+    return absl::InvalidArgumentError(absl::StrCat("flow_steps must be in [1, 1000], got ", o.model.flow_steps));
+  }
+  if (!(o.model.near_field_m >= 0) || o.model.near_field_m > 1) {
+    return absl::InvalidArgumentError(absl::StrCat("near_field_m must be in [0, 1] metres, got ", o.model.near_field_m));
+  }
+  if (o.model.near_field_m > 0 && o.model.obs_mode == "rgb") {
+    return absl::InvalidArgumentError("near_field_m needs object poses (obs_mode low_dim)");
+  }
   torch::set_num_threads(std::max(1, o.num_threads));
   const double t_start = NowS();
   TrainReport report;
@@ -278,11 +290,11 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
     auto loss_of = [&](const Batch& b, bool training) {
       torch::Tensor lang_all = net->EncodeInstruction(tokens);
       torch::Tensor lang = lang_all.index_select(0, b.task);
-      torch::Tensor pred = net->Forward(b.x, b.img, lang, rows, training);
-      return ((pred - b.y).abs() * b.w).sum() / b.w.sum().clamp_min(1.0);
+      return net->Loss(b.x, b.img, lang, b.y, b.w, rows, training);
     };
     auto valid_loss = [&]() {
       torch::NoGradGuard g;
+      torch::manual_seed(o.seed + 0x5EED);  // the flow head's noise and times: the same at every evaluation
       const auto& vs = data.valid.samples;
       const int64_t n = std::min<int64_t>(vs.size(), 8192);
       double total = 0;

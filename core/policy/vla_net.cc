@@ -79,7 +79,7 @@ VlaNet::VlaNet(const ModelConfig& c) : config_(c) {
   }
   AddLayerNorm("lang.ln_f", D);
   AddLinear("lang.out", D, H);
-  AddLinear("trunk.fc0", 2 * H, H);
+  AddLinear("trunk.fc0", 2 * H + c.FlowInputDim(), H);
   AddLinear("trunk.fc1", H, H);
   AddLinear("head.fc0", H, H);
   AddLinear("head.out", H, static_cast<int64_t>(c.chunk) * c.action_dim);
@@ -178,14 +178,64 @@ torch::Tensor VlaNet::Forward(const torch::Tensor& features_n, const torch::Tens
 
 torch::Tensor VlaNet::Forward(const torch::Tensor& features_n, const torch::Tensor& images, const torch::Tensor& lang,
                               const std::vector<AdapterRows>& adapters, bool training) const {
+  return Forward(features_n, images, lang, adapters, training, torch::Tensor());
+}
+
+torch::Tensor FlowTimeEmbedding(const torch::Tensor& t) {
+  const int64_t half = ModelConfig::kFlowTimeFeatures / 2;
+  // Frequencies 1 .. 1000 rad per unit time, geometrically spaced.
+  torch::Tensor freq = torch::exp(torch::linspace(0.0, std::log(1000.0), half)).unsqueeze(0);  // [1, half]
+  torch::Tensor arg = t * freq;
+  return torch::cat({torch::sin(arg), torch::cos(arg)}, 1);
+}
+
+torch::Tensor VlaNet::EncodeObservation(const torch::Tensor& features_n, const torch::Tensor& images,
+                                        bool training) const {
   const std::vector<AdapterRows> none;
   torch::Tensor obs = images.defined() ? torch::cat({features_n, EncodeImages(images)}, 1) : features_n;
   torch::Tensor o = torch::gelu(Linear("obs_enc.fc0", obs, none, training));
-  o = torch::gelu(Linear("obs_enc.fc1", o, none, training));
-  torch::Tensor h = torch::gelu(Linear("trunk.fc0", torch::cat({o, lang}, 1), adapters, training));
+  return torch::gelu(Linear("obs_enc.fc1", o, none, training));
+}
+
+torch::Tensor VlaNet::Decode(const torch::Tensor& o, const torch::Tensor& lang, const torch::Tensor& flow_in,
+                             const std::vector<AdapterRows>& adapters, bool training) const {
+  torch::Tensor in = flow_in.defined() ? torch::cat({o, lang, flow_in}, 1) : torch::cat({o, lang}, 1);
+  torch::Tensor h = torch::gelu(Linear("trunk.fc0", in, adapters, training));
   h = h + torch::gelu(Linear("trunk.fc1", h, adapters, training));
   torch::Tensor g = torch::gelu(Linear("head.fc0", h, adapters, training));
   return Linear("head.out", g, adapters, training);
+}
+
+torch::Tensor VlaNet::Forward(const torch::Tensor& features_n, const torch::Tensor& images, const torch::Tensor& lang,
+                              const std::vector<AdapterRows>& adapters, bool training, const torch::Tensor& noise) const {
+  const torch::Tensor o = EncodeObservation(features_n, images, training);
+  if (config_.head != "flow") return Decode(o, lang, torch::Tensor(), adapters, training);
+  // Euler integration of the learned velocity from noise (t = 0) to an action chunk (t = 1).
+  const int64_t B = features_n.size(0), n = config_.flow_steps;
+  torch::Tensor x = noise.defined() ? noise : torch::zeros({B, static_cast<int64_t>(config_.chunk) * config_.action_dim});
+  const double dt = 1.0 / static_cast<double>(n);
+  for (int64_t i = 0; i < n; ++i) {
+    const torch::Tensor t = torch::full({B, 1}, static_cast<double>(i) * dt);
+    x = x + dt * Decode(o, lang, torch::cat({x, FlowTimeEmbedding(t)}, 1), adapters, training);
+  }
+  return x;
+}
+
+torch::Tensor VlaNet::Loss(const torch::Tensor& features_n, const torch::Tensor& images, const torch::Tensor& lang,
+                           const torch::Tensor& target_n, const torch::Tensor& weight,
+                           const std::vector<AdapterRows>& adapters, bool training) const {
+  const torch::Tensor denom = weight.sum().clamp_min(1.0);
+  if (config_.head != "flow") {
+    torch::Tensor pred = Forward(features_n, images, lang, adapters, training, torch::Tensor());
+    return ((pred - target_n).abs() * weight).sum() / denom;
+  }
+  // Conditional flow matching with the straight path x_t = t a + (1 - t) eps, whose velocity is a - eps.
+  const torch::Tensor o = EncodeObservation(features_n, images, training);
+  const torch::Tensor eps = torch::randn_like(target_n);
+  const torch::Tensor t = torch::rand({target_n.size(0), 1});
+  const torch::Tensor x_t = t * target_n + (1 - t) * eps;
+  torch::Tensor v = Decode(o, lang, torch::cat({x_t, FlowTimeEmbedding(t)}, 1), adapters, training);
+  return ((v - (target_n - eps)).pow(2) * weight).sum() / denom;
 }
 
 void VlaNet::Merge(const TorchAdapter* adapter) {

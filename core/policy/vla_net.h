@@ -4,6 +4,9 @@
 //   features [B, F] --obs_enc (2 linears)--> [B, H]
 //   tokens [B, T] --embedding + positions + transformer layers + masked mean + lang.out--> [B, H]
 //   concat [B, 2H] --trunk.fc0, trunk.fc1 (residual)--> [B, H] --head.fc0, head.out--> [B, K * 7]
+// With the flow head, trunk.fc0 also takes the noisy chunk x_t [B, K * 7] and the embedding of the
+// flow time t [B, 32], and head.out gives the velocity dx/dt; the observation and instruction
+// encodings are computed once per inference and the trunk and head run flow_steps times.
 // Parameters live in a name -> tensor map whose names are the PEFT module paths plus ".weight"/".bias".
 #pragma once
 
@@ -67,6 +70,16 @@ class VlaNet {
   // encodings join the proprio features before obs_enc.fc0. Undefined images: low_dim mode.
   torch::Tensor Forward(const torch::Tensor& features_n, const torch::Tensor& images, const torch::Tensor& lang,
                         const std::vector<AdapterRows>& adapters, bool training) const;
+  // The flow head's initial chunk is `noise` [B, K * 7] (standard normal; Policy seeds it from the
+  // request so an observation always gives the same chunk). Ignored by the regression head.
+  torch::Tensor Forward(const torch::Tensor& features_n, const torch::Tensor& images, const torch::Tensor& lang,
+                        const std::vector<AdapterRows>& adapters, bool training, const torch::Tensor& noise) const;
+  // The training loss on normalised targets [B, K * 7] weighted per element by `weight` (0 = not a
+  // target): the mean absolute error of the chunk (regression), or the mean squared error of the
+  // predicted velocity at a random time and noise from libtorch's global generator (flow).
+  torch::Tensor Loss(const torch::Tensor& features_n, const torch::Tensor& images, const torch::Tensor& lang,
+                     const torch::Tensor& target_n, const torch::Tensor& weight,
+                     const std::vector<AdapterRows>& adapters, bool training) const;
   // Per camera c: rgb.<c>.conv0 (3 -> 16, 5x5, stride 2), conv1 (16 -> 32, 3x3, stride 2), conv2
   // (32 -> 32, 3x3), ReLU, a spatial softmax (32 expected (x, y) keypoints), rgb.<c>.fc (64 -> 64),
   // GELU: [B, C, 3, S, S] -> [B, 64 C].
@@ -87,6 +100,11 @@ class VlaNet {
  private:
   torch::Tensor Linear(const std::string& module, const torch::Tensor& x, const std::vector<AdapterRows>& adapters,
                        bool training) const;
+  // obs_enc over the features (and images): [B, H].
+  torch::Tensor EncodeObservation(const torch::Tensor& features_n, const torch::Tensor& images, bool training) const;
+  // trunk and head on the encodings; `flow_in` [B, K * 7 + 32] (noisy chunk, time) for the flow head.
+  torch::Tensor Decode(const torch::Tensor& obs, const torch::Tensor& lang, const torch::Tensor& flow_in,
+                       const std::vector<AdapterRows>& adapters, bool training) const;
   void AddLinear(const std::string& module, int64_t in, int64_t out);
   void AddConv(const std::string& module, int64_t in, int64_t out, int64_t kernel);
   void AddLayerNorm(const std::string& module, int64_t dim);
@@ -107,6 +125,9 @@ TorchAdapter NewTrainableAdapter(const VlaNet& net, const std::vector<std::strin
 // `rows` samples of config.cameras images, stored [rows, C, S, S, 3] uint8 (AppendCameraImages'
 // layout) -> [rows, C, 3, S, S] float in [0, 1].
 torch::Tensor ImagesToTensor(const uint8_t* pixels, int64_t rows, const ModelConfig& config);
+
+// The flow time's sinusoidal embedding: t [B, 1] in [0, 1] -> [B, 32] (sin and cos of 16 frequencies).
+torch::Tensor FlowTimeEmbedding(const torch::Tensor& t);
 
 // Tensor <-> RawTensor (float32).
 RawTensor ToRaw(const torch::Tensor& t);
