@@ -23,7 +23,7 @@ int RunAugment(const std::vector<std::string>& argv) {
   auto args = ParseArgs(argv,
                         {"src", "out", "n", "task", "max-rot-deg", "max-trans-m", "workers", "seed", "attempts",
                          "max-attempts", "noise"},
-                        {"no-perturb", "images", "overwrite", "quiet", "held-object-correction"});
+                        {"no-perturb", "images", "overwrite", "quiet", "held-object-correction", "clean-labels"});
   if (!args.ok()) return Fail(args.status());
   if (!args->Has("src")) return Fail(absl::InvalidArgumentError("--src SRC.hdf5 is required"));
   const bool count_only = args->Has("attempts");
@@ -65,6 +65,7 @@ int RunAugment(const std::vector<std::string>& argv) {
   cfg.options.action_noise = *noise;
   cfg.options.images = args->Has("images");
   cfg.options.held_object_correction = args->Has("held-object-correction");
+  cfg.options.clean_action_labels = args->Has("clean-labels");
   if (auto s = augment::ValidateOptions(cfg.options); !s.ok()) return Fail(s);
 
   auto source = augment::LoadSource(args->Get("src"), args->Get("task"), sim::DefaultTaskConfigDir());
@@ -89,7 +90,10 @@ int RunAugment(const std::vector<std::string>& argv) {
       source->spec.id.c_str(), static_cast<long long>(summary->attempts), static_cast<long long>(summary->successes),
       100.0 * summary->efficiency(), 100 * ci.lo, 100 * ci.hi, cfg.options.perturb ? "on" : "off",
       cfg.options.max_rot_deg, cfg.options.max_trans_m,
-      cfg.options.held_object_correction ? ", held-object correction" : "", cfg.workers, summary->wall_s,
+      absl::StrCat(cfg.options.held_object_correction ? ", held-object correction" : "",
+                   cfg.options.clean_action_labels ? ", clean action labels" : "")
+          .c_str(),
+      cfg.workers, summary->wall_s,
       60.0 * summary->successes / std::max(1e-9, summary->wall_s), summary->steps / std::max(1e-9, summary->wall_s),
       cfg.out_path.empty() ? "" : ", written to ", cfg.out_path.c_str());
   if (!failures.empty()) std::printf("failed attempts: %s\n", failures.c_str());
@@ -100,7 +104,7 @@ const CommandRegistrar kReg(
     "augment",
     "augment --src SRC.hdf5 --out OUT.hdf5 [--n 500] [--max-rot-deg 45] [--max-trans-m 0.5] [--no-perturb]\n"
     "          [--workers N] [--seed S] [--images] [--overwrite] [--task T] [--attempts K] [--max-attempts M]\n"
-    "          [--held-object-correction]\n"
+    "          [--held-object-correction] [--clean-labels]\n"
     "          generate validated demos from MimicGen-format source demos (perturbation & bridging)",
     &RunAugment);
 

@@ -514,6 +514,36 @@ TEST(AugmentAttemptTest, NoPerturbUsesFiveInterpolationStepsAndNoPerturbation) {
   EXPECT_TRUE(r->perturbations.empty());
 }
 
+TEST(AugmentAttemptTest, CleanLabelsKeepTheNoisyStatesAndRecordTheNoiseFreeActions) {
+  AugmentOptions o;
+  o.perturb = false;
+  auto noisy_gen = Generator::Create(StackSource(), o);
+  o.clean_action_labels = true;
+  auto clean_gen = Generator::Create(StackSource(), o);
+  ASSERT_TRUE(noisy_gen.ok() && clean_gen.ok());
+  auto noisy = (*noisy_gen)->Attempt(14, 0);
+  auto clean = (*clean_gen)->Attempt(14, 0);
+  ASSERT_TRUE(noisy.ok() && clean.ok());
+  const data::EpisodeRecord &n = noisy->record, &c = clean->record;
+  // The same executed (noisy) actions: the same states, step for step.
+  ASSERT_EQ(n.states.size(), c.states.size());
+  EXPECT_EQ(n.states, c.states);
+  // The labels differ by the noise alone: about o.action_noise per pose dimension, none on the gripper.
+  double sq = 0;
+  int count = 0;
+  for (size_t t = 0; t < n.actions.size(); ++t) {
+    for (int i = 0; i < 6; ++i) {
+      if (std::fabs(n.actions[t][i]) < 1.0) {  // unclipped steps
+        sq += std::pow(n.actions[t][i] - c.actions[t][i], 2);
+        ++count;
+      }
+    }
+    EXPECT_EQ(n.actions[t][6], c.actions[t][6]);
+  }
+  ASSERT_GT(count, 100);
+  EXPECT_NEAR(std::sqrt(sq / count), o.action_noise, 0.3 * o.action_noise);
+}
+
 TEST(AugmentAttemptTest, HeldObjectCorrectionAppliesOnlyWhenAskedAndHolding) {
   AugmentOptions o;
   o.perturb = false;

@@ -181,7 +181,8 @@ absl::StatusOr<AttemptResult> Generator::Attempt(uint64_t seed, int64_t index) {
     for (const auto& name : env.ObjectNames()) rec.object_poses_W[name].push_back(env.ObjectPose_W(name));
     for (const auto& [sig, v] : env.SubtaskSignals()) rec.subtask_term_signals[sig].push_back(v);
     rec.observations.push_back(std::move(obs));
-    sim::Action a = sim::ActionToward(env.EefPose_W(), X_WT, gripper);
+    const sim::Action a_clean = sim::ActionToward(env.EefPose_W(), X_WT, gripper);
+    sim::Action a = a_clean;
     for (int i = 0; i < 6; ++i) a[i] = std::clamp(a[i] + o.action_noise * noise(rng), -1.0, 1.0);
     auto r = env.Step(a);
     if (!r.ok()) {
@@ -193,7 +194,7 @@ absl::StatusOr<AttemptResult> Generator::Attempt(uint64_t seed, int64_t index) {
       for (auto& [k, v] : rec.subtask_term_signals) v.pop_back();
       return false;
     }
-    rec.actions.push_back(a);
+    rec.actions.push_back(o.clean_action_labels ? a_clean : a);
     rec.target_pose_W.push_back(r->target_pose_W);
     rec.gripper_action.push_back(a[6]);
     rec.rewards.push_back(r->reward);

@@ -71,6 +71,11 @@ struct AugmentOptions {
   // X_EO_src * inverse(X_EO_now) (X_EO: the held object in the grip-site frame), so the held object,
   // rather than the hand, follows the source's path relative to the reference object.
   bool held_object_correction = false;
+  // Not in MimicGen (off by default): the action noise still perturbs the executed actions, but the
+  // recorded action is the noise-free one (DART's labelling): the states still show the drift the
+  // noise causes, and the labels show the correction without the noise itself. The recorded actions
+  // then no longer replay the recorded states exactly (the states are stored, so replay by state).
+  bool clean_action_labels = false;
 };
 
 // INVALID_ARGUMENT naming the field for r outside (0, 180] degrees, t outside (0, 1] m, negative

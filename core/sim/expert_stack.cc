@@ -15,6 +15,10 @@ constexpr LowerStyle kStackLower{0.012, 0.002, true};
 std::vector<Phase> StackPlan(const TaskSpec& spec, const Style& style) {
   Style st = style;
   st.travel_high = true;  // a cube just stacked stands next to the next one to pick
+  // Fully open (80 mm) over 40-50 mm cubes with no neighbour close by: a policy that arrives 15 mm
+  // off centre still straddles the cube. The default partial opening (56 mm) left about 3 mm, and
+  // cloned policies stalled with a finger on the cube's top (docs/policy.md).
+  st.open = kOpen;
   std::vector<Phase> plan;
   auto box_grasp = [](const std::string& obj) {
     return [obj](const Env& env) { return GraspAboutBoxAxes(env, obj); };
