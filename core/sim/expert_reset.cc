@@ -328,6 +328,7 @@ std::vector<Phase> ResetPlan(const TaskSpec& spec, const Style& style) {
     sk.final_tilt_rad = 20 * kDeg;
     sk.rest_z_m = kCoffeePodRadius_m * std::sin(sk.final_tilt_rad) + kCoffeePodHalfHeight_m * std::cos(sk.final_tilt_rad) + 0.004;
   } else if (skill == "cubeC") {
+    st.open = kOpen;  // fully open, as the stack experts (expert_stack.cc)
     sk.plan_grasp = BoxGrasp("cubeC", Eigen::Vector3d::Zero(), {}, false);
     sk.rest_z_m = 0.02;
   } else if (skill == "tripod") {
