@@ -59,9 +59,10 @@ add_library(flare_proto STATIC ${PROTO_SRCS})
 target_link_libraries(flare_proto PUBLIC gRPC::grpc++ PkgConfig::PROTOBUF)
 
 # ---- core libraries (no gRPC) ------------------------------------------------------------
-add_library(flare_common STATIC core/common/pose.cc core/common/stats.cc core/common/paths.cc core/common/file_io.cc)
+add_library(flare_common STATIC core/common/pose.cc core/common/stats.cc core/common/paths.cc core/common/file_io.cc
+  core/common/json_lines.cc)
 set_source_files_properties(core/common/paths.cc PROPERTIES COMPILE_DEFINITIONS FLARE_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
-target_link_libraries(flare_common PUBLIC Eigen3::Eigen absl::status absl::statusor absl::strings)
+target_link_libraries(flare_common PUBLIC Eigen3::Eigen absl::status absl::statusor absl::strings nlohmann_json::nlohmann_json)
 
 add_library(flare_sim STATIC
   core/sim/task_spec.cc
@@ -123,6 +124,7 @@ target_link_libraries(flare_expert_probe PRIVATE flare_sim)
 
 # ---- tests -------------------------------------------------------------------------------
 flare_test(pose_test flare_common)
+flare_test(json_lines_test flare_common)
 flare_test(task_spec_test flare_sim)
 flare_test(env_test flare_sim)
 flare_test(task_logic_test flare_sim)

@@ -10,6 +10,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/strip.h"
 #include "core/arbiter/media.h"
+#include "core/common/json_lines.h"
 
 namespace flare::arbiter {
 namespace {
@@ -106,19 +107,9 @@ absl::StatusOr<Episode> ReadEpisodeFile(const std::string& path) {
 }
 
 absl::StatusOr<std::vector<Label>> ReadLabels(const std::string& path) {
-  absl::StatusOr<std::string> text = ReadAll(path);
-  if (!text.ok()) return text.status();
   const fs::path dir = fs::path(path).parent_path();
   std::vector<Label> labels;
-  std::istringstream in(*text);
-  std::string line;
-  int number = 0;
-  while (std::getline(in, line)) {
-    ++number;
-    if (absl::StripAsciiWhitespace(line).empty()) continue;
-    const std::string where = absl::StrCat(path, ":", number);
-    const json j = json::parse(line, nullptr, false);
-    if (j.is_discarded() || !j.is_object()) return Bad(where, "not a JSON object");
+  const absl::Status read = ForEachJsonLine(path, [&](const json& j, const std::string& where) -> absl::Status {
     Label l;
     for (const char* key : {"episode_id", "task_id", "episode"}) {
       if (!j.contains(key) || !j[key].is_string()) return Bad(where, absl::StrCat("\"", key, "\" must be a string"));
@@ -141,7 +132,9 @@ absl::StatusOr<std::vector<Label>> ReadLabels(const std::string& path) {
     }
     l.failure_timestep = lj["failure_timestep"];
     labels.push_back(std::move(l));
-  }
+    return absl::OkStatus();
+  });
+  if (!read.ok()) return read;
   if (labels.empty()) return Bad(path, "no labels");
   return labels;
 }

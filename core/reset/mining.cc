@@ -15,6 +15,7 @@
 #include "core/arbiter/episode_io.h"
 #include "core/arbiter/parse.h"
 #include "core/augment/source.h"
+#include "core/common/json_lines.h"
 #include "core/common/status_macros.h"
 #include "core/data/hdf5_writer.h"
 #include "core/reset/demos.h"
@@ -108,20 +109,11 @@ bool PlanFor(const std::string& skill, FaultPlan* p) {
 }  // namespace
 
 absl::StatusOr<std::vector<MinedFailure>> ReadMinedFailures(const std::string& path, const sim::TaskSpec& spec) {
-  std::ifstream in(path);
-  if (!in) return absl::NotFoundError(absl::StrCat(path, ": cannot be opened"));
   const fs::path dir = fs::path(path).parent_path();
   arbiter::AnalysisConstraints c;
   for (const auto& s : spec.reset_skills) c.resettable_objects.push_back(s.object);
   std::vector<MinedFailure> out;
-  std::string line;
-  int number = 0;
-  while (std::getline(in, line)) {
-    ++number;
-    if (absl::StripAsciiWhitespace(line).empty()) continue;
-    const std::string where = absl::StrCat(path, ":", number);
-    const json j = json::parse(line, nullptr, false);
-    if (j.is_discarded() || !j.is_object()) return Bad(where, "not a JSON object");
+  const absl::Status read = ForEachJsonLine(path, [&](const json& j, const std::string& where) -> absl::Status {
     for (const char* key : {"episode_id", "task_id", "dataset", "demo"}) {
       if (!j.contains(key) || !j[key].is_string()) return Bad(where, absl::StrCat("field '", key, "' must be a string"));
     }
@@ -138,7 +130,9 @@ absl::StatusOr<std::vector<MinedFailure>> ReadMinedFailures(const std::string& p
     if (j["analysis"].contains("backend") && j["analysis"]["backend"].is_string()) f.analysis.backend = j["analysis"]["backend"];
     if (j.contains("fault")) f.fault_json = j["fault"].dump();
     out.push_back(std::move(f));
-  }
+    return absl::OkStatus();
+  });
+  if (!read.ok()) return read;
   return out;
 }
 
