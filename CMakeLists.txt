@@ -91,8 +91,12 @@ target_link_libraries(flare_data PUBLIC flare_sim PkgConfig::HDF5 ${OpenCV_LIBS}
 add_library(flare_metrics STATIC services/common/metrics.cc)
 target_link_libraries(flare_metrics PUBLIC prometheus-cpp::pull prometheus-cpp::core absl::status absl::statusor absl::strings)
 
-add_library(flare_sim_service STATIC services/sim/sim_service.cc services/common/status_map.cc)
-target_link_libraries(flare_sim_service PUBLIC flare_sim flare_proto flare_metrics gRPC::grpc++_reflection
+# The core <-> wire mappings every service shares (statuses, fault kinds).
+add_library(flare_wire STATIC services/common/status_map.cc services/common/fault_proto.cc)
+target_link_libraries(flare_wire PUBLIC flare_proto flare_common absl::status absl::statusor absl::strings)
+
+add_library(flare_sim_service STATIC services/sim/sim_service.cc)
+target_link_libraries(flare_sim_service PUBLIC flare_wire flare_sim flare_proto flare_metrics gRPC::grpc++_reflection
   absl::synchronization absl::random_random absl::str_format absl::cleanup)
 
 add_executable(flare-sim services/sim/main.cc)

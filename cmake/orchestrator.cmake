@@ -21,8 +21,8 @@ add_library(flare_orchestrator_local STATIC core/orchestrator/local_links.cc)
 target_link_libraries(flare_orchestrator_local PUBLIC flare_orchestrator flare_policy flare_arbiter)
 
 add_library(flare_orchestrator_grpc STATIC services/orchestrator/grpc_links.cc services/orchestrator/farm_setup.cc
-  services/orchestrator/orch_metrics.cc services/orchestrator/orchestrator_service.cc services/common/status_map.cc)
-target_link_libraries(flare_orchestrator_grpc PUBLIC flare_orchestrator_local flare_proto flare_metrics flare_security gRPC::grpc++)
+  services/orchestrator/orch_metrics.cc services/orchestrator/orchestrator_service.cc)
+target_link_libraries(flare_orchestrator_grpc PUBLIC flare_wire flare_orchestrator_local flare_proto flare_metrics flare_security gRPC::grpc++)
 
 add_executable(flare-orchestrator services/orchestrator/main.cc)
 target_link_libraries(flare-orchestrator PRIVATE flare_orchestrator_grpc flare_server_flags absl::flags

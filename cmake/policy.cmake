@@ -32,8 +32,8 @@ flare_test(policy_torchscript_test flare_policy)
 flare_test(policy_rgb_test flare_policy)
 
 # flare-policy: the thin gRPC front end and its binary.
-add_library(flare_policy_service STATIC services/policy/policy_service.cc services/common/status_map.cc)
-target_link_libraries(flare_policy_service PUBLIC flare_policy flare_proto flare_metrics gRPC::grpc++_reflection)
+add_library(flare_policy_service STATIC services/policy/policy_service.cc)
+target_link_libraries(flare_policy_service PUBLIC flare_wire flare_policy flare_proto flare_metrics gRPC::grpc++_reflection)
 add_executable(flare-policy services/policy/main.cc)
 target_link_libraries(flare-policy PRIVATE flare_policy_service flare_server_flags absl::flags absl::flags_parse)
 flare_test(policy_service_test flare_policy_service)

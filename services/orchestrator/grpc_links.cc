@@ -9,6 +9,7 @@
 #include "flare/v1/arbiter.grpc.pb.h"
 #include "flare/v1/policy.grpc.pb.h"
 #include "flare/v1/sim.grpc.pb.h"
+#include "services/common/fault_proto.h"
 #include "services/common/status_map.h"
 
 namespace flare::orch {
@@ -52,16 +53,6 @@ sim::Image ImageFromProto(const v1::Image& p) {
   img.height_px = p.height_px();
   img.rgb.assign(p.rgb().begin(), p.rgb().end());
   return img;
-}
-
-v1::FaultKind FaultKindToProto(sim::FaultKind k) {
-  switch (k) {
-    case sim::FaultKind::kDisplaceObject: return v1::FAULT_KIND_DISPLACE;
-    case sim::FaultKind::kToppleObject: return v1::FAULT_KIND_TOPPLE;
-    case sim::FaultKind::kDropObject: return v1::FAULT_KIND_DROP;
-    case sim::FaultKind::kPushArm: return v1::FAULT_KIND_PUSH_ARM;
-  }
-  return v1::FAULT_KIND_UNSPECIFIED;
 }
 
 Pose PoseFromProto(const v1::Pose& p) {
@@ -137,7 +128,7 @@ class GrpcSim : public SimLink {
   absl::Status InjectFault(const sim::Fault& fault) override {
     v1::InjectFaultRequest req;
     req.set_session_id(session_);
-    req.set_kind(FaultKindToProto(fault.kind));
+    req.set_kind(services::FaultKindToProto(fault.kind));
     req.set_object(fault.object);
     req.set_magnitude(fault.magnitude);
     req.set_seed(fault.seed);

@@ -3,6 +3,7 @@
 #include "absl/strings/str_cat.h"
 #include "core/orchestrator/report.h"
 #include "core/sim/task_spec.h"
+#include "services/common/fault_proto.h"
 #include "services/common/status_map.h"
 
 namespace flare::orch {
@@ -92,13 +93,9 @@ absl::StatusOr<EvalSpec> OrchestratorServiceImpl::SpecFromRequest(const v1::RunE
   for (const v1::ScheduledFault& f : req.faults()) {
     ScheduledFault sf;
     sf.step = f.step();
-    switch (f.kind()) {
-      case v1::FAULT_KIND_DISPLACE: sf.fault.kind = sim::FaultKind::kDisplaceObject; break;
-      case v1::FAULT_KIND_TOPPLE: sf.fault.kind = sim::FaultKind::kToppleObject; break;
-      case v1::FAULT_KIND_DROP: sf.fault.kind = sim::FaultKind::kDropObject; break;
-      case v1::FAULT_KIND_PUSH_ARM: sf.fault.kind = sim::FaultKind::kPushArm; break;
-      default: return absl::InvalidArgumentError("a scheduled fault has no kind");
-    }
+    absl::StatusOr<sim::FaultKind> kind = services::FaultKindFromProto(f.kind());
+    if (!kind.ok()) return absl::InvalidArgumentError(absl::StrCat("a scheduled fault: ", kind.status().message()));
+    sf.fault.kind = *kind;
     sf.fault.object = f.object();
     sf.fault.magnitude = f.magnitude();
     spec.faults.push_back(sf);

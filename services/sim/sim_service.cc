@@ -14,6 +14,7 @@
 #include "core/common/status_macros.h"
 #include "core/sim/env.h"
 #include "core/sim/types.h"
+#include "services/common/fault_proto.h"
 #include "services/common/status_map.h"
 
 namespace flare::services {
@@ -86,18 +87,6 @@ absl::StatusOr<std::vector<double>> StateFromProto(const v1::SimState& proto) {
     }
   }
   return state;
-}
-
-absl::StatusOr<sim::FaultKind> FaultKindFromProto(v1::FaultKind kind) {
-  switch (kind) {
-    case v1::FAULT_KIND_DISPLACE: return sim::FaultKind::kDisplaceObject;
-    case v1::FAULT_KIND_TOPPLE: return sim::FaultKind::kToppleObject;
-    case v1::FAULT_KIND_DROP: return sim::FaultKind::kDropObject;
-    case v1::FAULT_KIND_PUSH_ARM: return sim::FaultKind::kPushArm;
-    default:
-      return absl::InvalidArgumentError(absl::StrCat("fault kind ", static_cast<int>(kind), " (",
-                                                     v1::FaultKind_Name(kind), ") is not a fault to inject"));
-  }
 }
 
 // ---- core -> wire --------------------------------------------------------------------------
