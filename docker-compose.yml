@@ -4,7 +4,8 @@
 # (http://localhost:3000, the "flare farm" dashboard). More simulators: `docker compose up --scale sim=4`.
 # Settings by environment (or an .env file next to this one), each with its default:
 #   FLARE_EVAL_TASKS=stack_d0   FLARE_EVAL_METHODS=base,retry  FLARE_EVAL_TRIALS=10
-#   (the shipped models/vla_lowdim has stack_d0's task adapters; oracle/flare also need reset adapters)
+#   (the shipped models/vla_lowdim has task adapters for stack_d0, stack_three_d0 and coffee_d0, and
+#   stack_three_d0's cubeC reset adapter; oracle runs in-process or with the arbiter, flare needs an MLLM)
 #   FLARE_EVAL_ID=compose       FLARE_EVAL_HORIZON=0 (the task's)  FLARE_EVAL_CONCURRENCY=2
 #   FLARE_MODEL=/models/vla_lowdim (inside the container; ./models is mounted at /models)
 #   FLARE_ARBITER_BACKENDS=oracle  FLARE_ARBITER_DEFAULT=oracle  (e.g. oracle,openai + openai)
