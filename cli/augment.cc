@@ -22,7 +22,7 @@ int Fail(const absl::Status& s) {
 int RunAugment(const std::vector<std::string>& argv) {
   auto args = ParseArgs(argv,
                         {"src", "out", "n", "task", "max-rot-deg", "max-trans-m", "workers", "seed", "attempts",
-                         "max-attempts", "noise"},
+                         "max-attempts", "noise", "perturb-prob"},
                         {"no-perturb", "images", "overwrite", "quiet", "held-object-correction", "clean-labels"});
   if (!args.ok()) return Fail(args.status());
   if (!args->Has("src")) return Fail(absl::InvalidArgumentError("--src SRC.hdf5 is required"));
@@ -38,8 +38,9 @@ int RunAugment(const std::vector<std::string>& argv) {
   auto attempts = args->GetInt("attempts", 0);
   auto max_attempts = args->GetInt("max-attempts", 0);
   auto noise = args->GetDouble("noise", 0.05);
+  auto perturb_prob = args->GetDouble("perturb-prob", 1.0);
   for (const absl::Status& s : {n.status(), rot.status(), trans.status(), workers.status(), seed.status(),
-                                attempts.status(), max_attempts.status(), noise.status()}) {
+                                attempts.status(), max_attempts.status(), noise.status(), perturb_prob.status()}) {
     if (!s.ok()) return Fail(s);
   }
   if (count_only && args->Has("n")) {
@@ -63,6 +64,7 @@ int RunAugment(const std::vector<std::string>& argv) {
   cfg.options.max_rot_deg = *rot;
   cfg.options.max_trans_m = *trans;
   cfg.options.action_noise = *noise;
+  cfg.options.perturb_probability = *perturb_prob;
   cfg.options.images = args->Has("images");
   cfg.options.held_object_correction = args->Has("held-object-correction");
   cfg.options.clean_action_labels = args->Has("clean-labels");
@@ -91,7 +93,10 @@ int RunAugment(const std::vector<std::string>& argv) {
       100.0 * summary->efficiency(), 100 * ci.lo, 100 * ci.hi, cfg.options.perturb ? "on" : "off",
       cfg.options.max_rot_deg, cfg.options.max_trans_m,
       absl::StrCat(cfg.options.held_object_correction ? ", held-object correction" : "",
-                   cfg.options.clean_action_labels ? ", clean action labels" : "")
+                   cfg.options.clean_action_labels ? ", clean action labels" : "",
+                   cfg.options.perturb && cfg.options.perturb_probability < 1
+                       ? absl::StrFormat(", perturbation at %.0f%% of junctions", 100 * cfg.options.perturb_probability)
+                       : "")
           .c_str(),
       cfg.workers, summary->wall_s,
       60.0 * summary->successes / std::max(1e-9, summary->wall_s), summary->steps / std::max(1e-9, summary->wall_s),
@@ -104,7 +109,7 @@ const CommandRegistrar kReg(
     "augment",
     "augment --src SRC.hdf5 --out OUT.hdf5 [--n 500] [--max-rot-deg 45] [--max-trans-m 0.5] [--no-perturb]\n"
     "          [--workers N] [--seed S] [--images] [--overwrite] [--task T] [--attempts K] [--max-attempts M]\n"
-    "          [--held-object-correction] [--clean-labels]\n"
+    "          [--held-object-correction] [--clean-labels] [--perturb-prob P]\n"
     "          generate validated demos from MimicGen-format source demos (perturbation & bridging)",
     &RunAugment);
 

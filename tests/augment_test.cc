@@ -514,6 +514,32 @@ TEST(AugmentAttemptTest, NoPerturbUsesFiveInterpolationStepsAndNoPerturbation) {
   EXPECT_TRUE(r->perturbations.empty());
 }
 
+TEST(AugmentAttemptTest, PerturbationProbabilityChoosesPerJunction) {
+  AugmentOptions o;
+  o.perturb_probability = 0.0;  // perturbation on, but at no junction: MimicGen's interpolation
+  auto none = Generator::Create(StackSource(), o);
+  ASSERT_TRUE(none.ok()) << none.status();
+  auto r = (*none)->Attempt(14, 0);
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_EQ(r->perturbation_steps, 0);
+  EXPECT_TRUE(r->perturbations.empty());
+  EXPECT_EQ(r->bridging_steps, 10);  // 5 per subtask, 2 subtasks, as with --no-perturb
+  o.perturb_probability = 0.5;
+  auto half = Generator::Create(StackSource(), o);
+  ASSERT_TRUE(half.ok());
+  int perturbed = 0, junctions = 0;
+  for (int seed = 0; seed < 12; ++seed) {
+    auto a = (*half)->Attempt(seed, 0);
+    ASSERT_TRUE(a.ok()) << a.status();
+    perturbed += static_cast<int>(a->perturbations.size());
+    junctions += 2;
+  }
+  EXPECT_GT(perturbed, 0);
+  EXPECT_LT(perturbed, junctions);
+  o.perturb_probability = 1.5;
+  EXPECT_EQ(Generator::Create(StackSource(), o).status().code(), absl::StatusCode::kInvalidArgument);
+}
+
 TEST(AugmentAttemptTest, CleanLabelsKeepTheNoisyStatesAndRecordTheNoiseFreeActions) {
   AugmentOptions o;
   o.perturb = false;

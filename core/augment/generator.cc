@@ -41,6 +41,9 @@ absl::Status ValidateOptions(const AugmentOptions& o) {
   if (!std::isfinite(o.max_trans_m) || o.max_trans_m <= 0 || o.max_trans_m > 1.0) {
     return bad(absl::StrCat("max translation t = ", o.max_trans_m, " m is outside (0, 1]"));
   }
+  if (!(o.perturb_probability >= 0 && o.perturb_probability <= 1)) {
+    return bad(absl::StrCat("perturbation probability ", o.perturb_probability, " is outside [0, 1]"));
+  }
   if (!std::isfinite(o.action_noise) || o.action_noise < 0 || o.action_noise > 1) {
     return bad(absl::StrCat("action noise ", o.action_noise, " is outside [0, 1]"));
   }
@@ -221,8 +224,12 @@ absl::StatusOr<AttemptResult> Generator::Attempt(uint64_t seed, int64_t index) {
   bool going = true;
   for (int i = 0; i < n_sub && going; ++i) {
     const sim::Subtask& st = spec.subtasks[i];
+    // Whether this junction gets perturbation & bridging; the others get MimicGen's interpolation,
+    // so the data also shows the plain transition from one subtask to the next.
+    const bool perturb_here = o.perturb && (o.perturb_probability >= 1.0 ||
+                                            std::uniform_real_distribution<double>(0.0, 1.0)(rng) < o.perturb_probability);
     // d^A: perturbation away from the current pose.
-    if (o.perturb) {
+    if (perturb_here) {
       const Pose X_WE = env.EefPose_W();
       const Pose P = SamplePerturbation(X_WE, o.max_rot_deg * kDegToRad, o.max_trans_m, o.workspace, rng);
       res.perturbations.push_back({X_WE, P});
@@ -258,9 +265,9 @@ absl::StatusOr<AttemptResult> Generator::Attempt(uint64_t seed, int64_t index) {
       ++res.held_object_corrections;
     }
     // d^B: bridging to the segment's first target (MimicGen's fixed interpolation without perturbation).
-    std::vector<Pose> bridge = o.perturb ? PathBetween(env.EefPose_W(), targets.front(), o.path_step_m, o.path_step_rad)
-                                         : InterpolateSteps(last_target, targets.front(), o.interpolation_steps);
-    if (o.perturb) {
+    std::vector<Pose> bridge = perturb_here ? PathBetween(env.EefPose_W(), targets.front(), o.path_step_m, o.path_step_rad)
+                                            : InterpolateSteps(last_target, targets.front(), o.interpolation_steps);
+    if (perturb_here) {
       if (!run(bridge, last_gripper, data::SegmentKind::kBridging)) {
         going = false;
         break;

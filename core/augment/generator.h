@@ -46,6 +46,11 @@ struct Workspace {
 
 struct AugmentOptions {
   bool perturb = true;
+  // Not in FLARE's description (1 by default: every junction): the chance that a junction between
+  // subtasks gets perturbation & bridging; the others get MimicGen's interpolation. With 1, the
+  // states right after a subtask only ever lead into a (masked) perturbation, so the data never
+  // shows the plain way on to the next subtask (docs/augmentation.md).
+  double perturb_probability = 1.0;
   double max_rot_deg = 45.0;  // perturbation's maximum rotation r, in (0, 180]
   double max_trans_m = 0.5;   // perturbation's maximum translation t, in (0, 1]
   Workspace workspace;
