@@ -9,6 +9,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <random>
 #include <thread>
 
@@ -29,6 +30,25 @@ using namespace flare::policy::testing;
 
 namespace fs = std::filesystem;
 using ::testing::HasSubstr;
+
+// The largest error of the first action's x, y, z against the synthetic expert, over three probe
+// observations; each probe's chunk also goes to `check` (e.g. for more assertions).
+double FirstActionError(Policy& policy,
+                        const std::function<void(const InferRequest&, const InferResult&)>& check = nullptr) {
+  double err = 0;
+  for (double x : {-0.2, 0.0, 0.2}) {
+    InferRequest r = Request(kBaseAdapterId, x);
+    auto res = policy.Infer(r);
+    EXPECT_TRUE(res.ok()) << res.status();
+    if (!res.ok()) return INFINITY;
+    if (check) check(r, *res);
+    sim::Observation o;
+    o.low_dim = r.low_dim;
+    const sim::Action want = SyntheticAction(o, 0.0);
+    for (int k = 0; k < 3; ++k) err = std::max(err, std::fabs(res->chunk[0][k] - want[k]));
+  }
+  return err;
+}
 
 // One trained backbone and two adapters shared by the tests below (trained once).
 class TrainedModel : public ::testing::Test {
@@ -69,17 +89,9 @@ TEST_F(TrainedModel, TrainingDrivesTheLossDownAndFitsTheData) {
   EXPECT_EQ(report_->train_samples, 18 * 20);
   auto policy = Policy::Load(*model_);
   ASSERT_TRUE(policy.ok()) << policy.status();
-  double err = 0;
-  for (double x : {-0.2, 0.0, 0.2}) {
-    InferRequest r = Request(kBaseAdapterId, x);
-    auto res = (*policy)->Infer(r);
-    ASSERT_TRUE(res.ok()) << res.status();
-    ASSERT_EQ(res->chunk.size(), 3u);
-    sim::Observation o;
-    o.low_dim = r.low_dim;
-    const sim::Action want = SyntheticAction(o, 0.0);
-    for (int k = 0; k < 3; ++k) err = std::max(err, std::fabs(res->chunk[0][k] - want[k]));
-  }
+  const double err = FirstActionError(**policy, [](const InferRequest&, const InferResult& res) {
+    EXPECT_EQ(res.chunk.size(), 3u);
+  });
   // Masked steps carry 0.9: had they been targets, the first action would be pulled toward it.
   EXPECT_LT(err, 0.15);
 }
@@ -126,21 +138,14 @@ TEST_F(TrainedModel, FlowHeadFitsTheDataAndAnObservationAlwaysGivesTheSameChunk)
   auto policy = Policy::Load(dir);
   ASSERT_TRUE(policy.ok()) << policy.status();
   EXPECT_EQ((*policy)->config().head, "flow");
-  double err = 0;
-  for (double x : {-0.2, 0.0, 0.2}) {
-    InferRequest q = Request(kBaseAdapterId, x);
-    auto a = (*policy)->Infer(q);
-    ASSERT_TRUE(a.ok()) << a.status();
+  Policy& p = **policy;
+  const double err = FirstActionError(p, [&p](const InferRequest& q, const InferResult& a) {
     // In a batch with another row, the same request gets the same chunk: its noise is its own.
-    auto batch = (*policy)->InferBatch({Request(kBaseAdapterId, 0.1), q});
+    auto batch = p.InferBatch({Request(kBaseAdapterId, 0.1), q});
     ASSERT_TRUE(batch[1].ok());
     for (int k = 0; k < 3; ++k)
-      for (int d = 0; d < 7; ++d) ASSERT_NEAR(a->chunk[k][d], batch[1]->chunk[k][d], 1e-5);
-    sim::Observation obs;
-    obs.low_dim = q.low_dim;
-    const sim::Action want = SyntheticAction(obs, 0.0);
-    for (int k = 0; k < 3; ++k) err = std::max(err, std::fabs(a->chunk[0][k] - want[k]));
-  }
+      for (int d = 0; d < 7; ++d) EXPECT_NEAR(a.chunk[k][d], batch[1]->chunk[k][d], 1e-5);
+  });
   // The masked steps' 0.9 is not learned here either; sampling adds a little spread over regression.
   EXPECT_LT(err, 0.2);
 }
