@@ -150,6 +150,23 @@ struct Env::Impl : public SceneQuery {
   double LidAngle_rad() const override { return lid_qpos >= 0 ? d->qpos[lid_qpos] : 0.0; }
 
   // ---- helpers ------------------------------------------------------------------------
+  // Clears the simulation state, then sets the arm to its home pose plus N(0, 0.02 rad) per joint
+  // (clamped to the joint ranges) and the fingers fully open. Returns the seed's generator, with the
+  // arm's draws taken, for the rest of the scene.
+  std::mt19937_64 ResetArmForSeed(uint64_t seed) {
+    std::mt19937_64 rng(seed * 0x9E3779B97F4A7C15ULL + 12345);
+    std::normal_distribution<double> noise(0.0, 0.02);
+    mjModel* mm = m.get();
+    mjData* dd = d.get();
+    mj_resetData(mm, dd);
+    for (int i = 0; i < 7; ++i) {
+      const int j = mm->dof_jntid[arm_dofs[i]];
+      dd->qpos[arm_qpos[i]] = std::clamp(kPandaQ0_rad[i] + noise(rng), mm->jnt_range[2 * j], mm->jnt_range[2 * j + 1]);
+    }
+    for (int k = 0; k < 2; ++k) dd->qpos[finger_qpos[k]] = kFingerMaxOpening_m;
+    return rng;
+  }
+
   void SetGripperCommand(double g) {
     if (drop_steps_remaining > 0) g = -1.0;
     const double target = kFingerMaxOpening_m * (1.0 - std::clamp(g, -1.0, 1.0)) / 2.0;
@@ -302,14 +319,7 @@ absl::Status Env::Reset(uint64_t seed) {
   }
   mjModel* m = s.m.get();
   mjData* d = s.d.get();
-  std::mt19937_64 rng(seed * 0x9E3779B97F4A7C15ULL + 12345);
-  std::normal_distribution<double> noise(0.0, 0.02);
-  mj_resetData(m, d);
-  for (int i = 0; i < 7; ++i) {
-    const int j = m->dof_jntid[s.arm_dofs[i]];
-    d->qpos[s.arm_qpos[i]] = std::clamp(kPandaQ0_rad[i] + noise(rng), m->jnt_range[2 * j], m->jnt_range[2 * j + 1]);
-  }
-  for (int k = 0; k < 2; ++k) d->qpos[s.finger_qpos[k]] = kFingerMaxOpening_m;
+  std::mt19937_64 rng = s.ResetArmForSeed(seed);
   if (s.lid_qpos >= 0) d->qpos[s.lid_qpos] = 2.0 * M_PI / 3.0;
 
   // Objects: uniform x, y, yaw in their ranges; reject overlaps of horizontal radii.
@@ -374,14 +384,7 @@ absl::Status Env::ResetToLayout(uint64_t seed, const SceneLayout& layout) {
     }
     if (!std::isfinite(q)) return absl::InvalidArgumentError(absl::StrCat("layout joint '", joint, "' is not finite"));
   }
-  std::mt19937_64 rng(seed * 0x9E3779B97F4A7C15ULL + 12345);
-  std::normal_distribution<double> noise(0.0, 0.02);
-  mj_resetData(m, d);
-  for (int i = 0; i < 7; ++i) {
-    const int j = m->dof_jntid[s.arm_dofs[i]];
-    d->qpos[s.arm_qpos[i]] = std::clamp(kPandaQ0_rad[i] + noise(rng), m->jnt_range[2 * j], m->jnt_range[2 * j + 1]);
-  }
-  for (int k = 0; k < 2; ++k) d->qpos[s.finger_qpos[k]] = kFingerMaxOpening_m;
+  std::mt19937_64 rng = s.ResetArmForSeed(seed);
   if (s.lid_qpos >= 0) {
     auto it = layout.joints_rad.find("coffee_lid_hinge");
     d->qpos[s.lid_qpos] = it != layout.joints_rad.end() ? std::clamp(it->second, 0.0, 2.0 * M_PI / 3.0) : 2.0 * M_PI / 3.0;
