@@ -161,6 +161,52 @@ TEST(AdapterTest, RejectsCorruptSafetensorsHeader) {
   EXPECT_THAT(std::string(r.status().message()), HasSubstr("header length 16 runs past the end"));
 }
 
+TEST(AdapterTest, OwnActionNormalisationRoundTripsInTheMetadata) {
+  const std::string dir = FreshDir("own_norm");
+  LoraAdapter a = SampleAdapter();
+  a.config.action_mean = {0.5f, -0.25f};
+  a.config.action_std = {0.125f, 2.0f};
+  ASSERT_TRUE(WritePeftAdapter(dir, a).ok());
+  auto st = ReadSafetensors(dir + "/adapter_model.safetensors");
+  ASSERT_TRUE(st.ok());
+  EXPECT_EQ(st->metadata.at("flare_action_mean"), "[0.5,-0.25]");
+  auto back = ReadPeftAdapter(dir);
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_EQ(back->config.action_mean, a.config.action_mean);
+  EXPECT_EQ(back->config.action_std, a.config.action_std);
+  // Without the keys an adapter uses the backbone's normalisation.
+  ASSERT_TRUE(WritePeftAdapter(dir, SampleAdapter()).ok());
+  back = ReadPeftAdapter(dir);
+  ASSERT_TRUE(back.ok());
+  EXPECT_TRUE(back->config.action_mean.empty());
+}
+
+TEST(AdapterTest, RejectsMeanWithoutStd) {
+  ExpectWeightsRejected("mean_only", [](SafetensorsFile* f) { f->metadata["flare_action_mean"] = "[0, 0]"; },
+                        "metadata has flare_action_mean without flare_action_std");
+}
+
+TEST(AdapterTest, RejectsNonNumericActionMean) {
+  ExpectWeightsRejected("mean_text", [](SafetensorsFile* f) {
+    f->metadata["flare_action_mean"] = "[0, \"x\"]";
+    f->metadata["flare_action_std"] = "[1, 1]";
+  }, "flare_action_mean holds \"x\", not a finite number");
+}
+
+TEST(AdapterTest, RejectsActionStatsOfDifferentLengths) {
+  ExpectWeightsRejected("norm_len", [](SafetensorsFile* f) {
+    f->metadata["flare_action_mean"] = "[0, 0, 0]";
+    f->metadata["flare_action_std"] = "[1, 1]";
+  }, "flare_action_mean has 3 values but flare_action_std has 2");
+}
+
+TEST(AdapterTest, RejectsNonPositiveActionStd) {
+  ExpectWeightsRejected("norm_std", [](SafetensorsFile* f) {
+    f->metadata["flare_action_mean"] = "[0, 0]";
+    f->metadata["flare_action_std"] = "[1, 0]";
+  }, "flare_action_std holds 0; every std must be > 0");
+}
+
 TEST(AdapterTest, FitCheckNamesUnknownModuleAndShapeMismatch) {
   const LoraAdapter a = SampleAdapter();
   std::map<std::string, std::pair<int64_t, int64_t>> shapes = {{"trunk.fc0", {4, 3}}, {"head.out", {2, 4}}};

@@ -5,6 +5,7 @@
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <atomic>
 #include <cmath>
 #include <filesystem>
@@ -182,6 +183,78 @@ TEST_F(TrainedModel, AdapterTrainsOnTheFrozenBackboneAndLoads) {
   auto merged = (*policy)->Infer(Request("shifted", 0.0));
   ASSERT_TRUE(merged.ok());
   for (int d = 0; d < 7; ++d) EXPECT_NEAR(merged->chunk[0][d], shifted->chunk[0][d], 1e-4);
+}
+
+// An adapter with its own action normalisation and zero B: the backbone's normalised output,
+// decoded with the adapter's statistics, row by row in a mixed batch.
+TEST_F(TrainedModel, EachRowIsDecodedWithItsAdaptersOwnActionNormalisation) {
+  const std::string root = Fresh("own_norm_root");
+  auto shifted = ReadPeftAdapter(*model_ + "/adapters/shifted");
+  ASSERT_TRUE(shifted.ok());
+  LoraAdapter zero = *shifted;
+  for (auto& [m, f] : zero.modules) std::fill(f.B.begin(), f.B.end(), 0.f);
+  PolicyOptions po;
+  po.load_all_adapters = false;
+  po.adapter_root = root;
+  auto policy = Policy::Load(*model_, po);
+  ASSERT_TRUE(policy.ok());
+  const Normalizer& bb = (*policy)->config().norm;
+  zero.config.action_mean = bb.act_mean;
+  zero.config.action_std = bb.act_std;
+  for (size_t d = 0; d < 3; ++d) {
+    zero.config.action_mean[d] += 0.1f;
+    zero.config.action_std[d] *= 0.5f;
+  }
+  ASSERT_TRUE(WritePeftAdapter(root + "/zero_own", zero).ok());
+  ASSERT_TRUE((*policy)->LoadAdapter("zero_own", "zero_own").ok());
+  InferRequest own = Request("zero_own", 0.1);
+  own.instruction = "reach the cube";
+  auto out = (*policy)->InferBatch({Request(kBaseAdapterId, 0.1), own});
+  ASSERT_TRUE(out[0].ok() && out[1].ok());
+  for (int k = 0; k < 3; ++k) {
+    for (int d = 0; d < 7; ++d) {
+      const double normalised = (out[0]->chunk[k][d] - bb.act_mean[d]) / bb.act_std[d];
+      const double want = std::clamp(normalised * zero.config.action_std[d] + zero.config.action_mean[d], -1.0, 1.0);
+      if (std::fabs(out[0]->chunk[k][d]) < 0.999) EXPECT_NEAR(out[1]->chunk[k][d], want, 1e-4) << k << "," << d;
+    }
+  }
+  // Statistics for another number of action dimensions do not fit the model.
+  zero.config.action_mean.resize(3);
+  zero.config.action_std.resize(3);
+  ASSERT_TRUE(WritePeftAdapter(root + "/wrong_dims", zero).ok());
+  auto wrong = (*policy)->LoadAdapter("wrong_dims", "wrong_dims");
+  EXPECT_EQ(wrong.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(std::string(wrong.status().message()), HasSubstr("normalises 3 action dimensions but the model has 7"));
+  EXPECT_EQ((*policy)->ListAdapters().size(), 1u);
+}
+
+TEST_F(TrainedModel, AdapterTrainedWithOwnActionNormalisationStoresItsDataStatistics) {
+  const std::string root = Fresh("own_norm_trained");
+  TrainOptions a = SmallOptions(*shifted_, root + "/own", 400);
+  a.backbone_dir = *model_;
+  a.adapter_name = "own";
+  a.rank = 4;
+  a.alpha = 8;
+  a.own_action_norm = true;
+  ASSERT_TRUE(Train(a).ok());
+  auto stored = ReadPeftAdapter(root + "/own");
+  ASSERT_TRUE(stored.ok()) << stored.status();
+  PolicyOptions po;
+  po.adapter_root = root;
+  auto policy = Policy::Load(*model_, po);
+  ASSERT_TRUE(policy.ok()) << policy.status();
+  const Normalizer& bb = (*policy)->config().norm;
+  ASSERT_EQ(stored->config.action_mean.size(), 7u);
+  // The same observations with actions 0.5 higher (less where they clip at 1).
+  EXPECT_NEAR(stored->config.action_mean[1] - bb.act_mean[1], 0.45, 0.1);
+  auto base = (*policy)->Infer(Request(kBaseAdapterId, 0.0));
+  auto own = (*policy)->Infer(Request("own", 0.0));
+  ASSERT_TRUE(base.ok() && own.ok());
+  EXPECT_NEAR(own->chunk[0][1] - base->chunk[0][1], 0.5, 0.2);
+  // A backbone has only its own normalisation.
+  TrainOptions b = SmallOptions(*data_, Fresh("own_norm_backbone"), 10);
+  b.own_action_norm = true;
+  EXPECT_EQ(Train(b).status().code(), absl::StatusCode::kInvalidArgument);
 }
 
 TEST_F(TrainedModel, BadObservationsGetInvalidArgument) {

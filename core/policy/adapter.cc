@@ -18,6 +18,27 @@ namespace fs = std::filesystem;
 constexpr char kKeyPrefix[] = "base_model.model.";
 constexpr char kSuffixA[] = ".lora_A.weight";
 constexpr char kSuffixB[] = ".lora_B.weight";
+constexpr char kActionMeanKey[] = "flare_action_mean";
+constexpr char kActionStdKey[] = "flare_action_std";
+
+// A metadata value holding a JSON array of finite numbers; `what` names it in errors.
+absl::StatusOr<std::vector<float>> ParseFloatArray(const std::string& text, const std::string& what) {
+  json j;
+  try {
+    j = json::parse(text);
+  } catch (const json::exception& e) {
+    return absl::InvalidArgumentError(absl::StrCat(what, " is not valid JSON: ", e.what()));
+  }
+  if (!j.is_array() || j.empty()) return absl::InvalidArgumentError(absl::StrCat(what, " must be a non-empty array of numbers"));
+  std::vector<float> out;
+  for (const json& v : j) {
+    if (!v.is_number() || !std::isfinite(v.get<double>())) {
+      return absl::InvalidArgumentError(absl::StrCat(what, " holds ", v.dump(), ", not a finite number"));
+    }
+    out.push_back(v.get<float>());
+  }
+  return out;
+}
 
 }  // namespace
 
@@ -124,6 +145,27 @@ absl::StatusOr<LoraAdapter> ReadPeftAdapter(const std::string& dir) {
   adapter.config.instruction = meta("flare_instruction");
 
   auto bad = [&](const std::string& what) { return absl::InvalidArgumentError(absl::StrCat(weights_path, ": ", what)); };
+  {
+    const bool has_mean = file->metadata.count(kActionMeanKey), has_std = file->metadata.count(kActionStdKey);
+    if (has_mean != has_std) {
+      return bad(absl::StrCat("metadata has ", has_mean ? kActionMeanKey : kActionStdKey, " without ",
+                              has_mean ? kActionStdKey : kActionMeanKey));
+    }
+    if (has_mean) {
+      auto mean = ParseFloatArray(meta(kActionMeanKey), kActionMeanKey);
+      if (!mean.ok()) return bad(std::string(mean.status().message()));
+      auto sd = ParseFloatArray(meta(kActionStdKey), kActionStdKey);
+      if (!sd.ok()) return bad(std::string(sd.status().message()));
+      if (mean->size() != sd->size()) {
+        return bad(absl::StrCat(kActionMeanKey, " has ", mean->size(), " values but ", kActionStdKey, " has ", sd->size()));
+      }
+      for (float v : *sd) {
+        if (!(v > 0)) return bad(absl::StrCat(kActionStdKey, " holds ", v, "; every std must be > 0"));
+      }
+      adapter.config.action_mean = std::move(*mean);
+      adapter.config.action_std = std::move(*sd);
+    }
+  }
   std::map<std::string, const RawTensor*> a_of, b_of;
   for (const auto& [key, t] : file->tensors) {
     if (!absl::StartsWith(key, kKeyPrefix)) return bad(absl::StrCat("key '", key, "' does not start with '", kKeyPrefix, "'"));
@@ -176,6 +218,14 @@ absl::Status WritePeftAdapter(const std::string& dir, const LoraAdapter& adapter
   if (!adapter.config.task_id.empty()) file.metadata["flare_task_id"] = adapter.config.task_id;
   if (!adapter.config.reset_object.empty()) file.metadata["flare_reset_object"] = adapter.config.reset_object;
   if (!adapter.config.instruction.empty()) file.metadata["flare_instruction"] = adapter.config.instruction;
+  if (adapter.config.action_mean.size() != adapter.config.action_std.size()) {
+    return absl::InvalidArgumentError(absl::StrCat("action normalisation: ", adapter.config.action_mean.size(),
+                                                   " means but ", adapter.config.action_std.size(), " stds"));
+  }
+  if (!adapter.config.action_mean.empty()) {
+    file.metadata[kActionMeanKey] = json(adapter.config.action_mean).dump();
+    file.metadata[kActionStdKey] = json(adapter.config.action_std).dump();
+  }
   const int r = adapter.config.r;
   for (const auto& [module, f] : adapter.modules) {
     if (static_cast<int64_t>(f.A.size()) != r * f.in || static_cast<int64_t>(f.B.size()) != f.out * r) {

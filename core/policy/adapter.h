@@ -4,7 +4,8 @@
 //   <dir>/adapter_model.safetensors   base_model.model.<module path>.lora_A.weight  [r, in]
 //                                     base_model.model.<module path>.lora_B.weight  [out, r]
 // The adapted layer computes  y = W x + b + (alpha / r) * B (A x).  FLARE's own facts about an adapter
-// (task, reset object, instruction) travel in the safetensors "__metadata__" block, which PEFT ignores.
+// (task, reset object, instruction, and an optional action normalisation of its own) travel in the
+// safetensors "__metadata__" block, which PEFT ignores.
 #pragma once
 
 #include <cstdint>
@@ -31,6 +32,11 @@ struct LoraConfig {
   std::string task_id;
   std::string reset_object;
   std::string instruction;
+  // The adapter's own action normalisation (empty: the backbone's). A skill whose motions the
+  // backbone's data never held (a reset skill that tilts the hand) is trained and decoded with the
+  // statistics of its own data, so the adapted network's outputs stay near unit scale. Stored as
+  // JSON arrays under "flare_action_mean" / "flare_action_std".
+  std::vector<float> action_mean, action_std;
 
   double scaling() const { return lora_alpha / r; }
   // PEFT's rule for a list of names: a module matches when its path equals a target or ends with
@@ -60,7 +66,8 @@ std::string LoraConfigToJson(const LoraConfig& config);
 // Reads an adapter directory. NOT_FOUND when the directory or either file is missing; INVALID_ARGUMENT
 // for a malformed config or safetensors file, a key outside PEFT's pattern, a module with only one of
 // lora_A / lora_B, a non-2-D or non-float factor, a rank that differs from config.r, A and B that
-// disagree, or a module that target_modules does not name. Messages name the file and the key.
+// disagree, or a module that target_modules does not name; an action normalisation that is not a pair
+// of equally long arrays of finite numbers with every std > 0. Messages name the file and the key.
 absl::StatusOr<LoraAdapter> ReadPeftAdapter(const std::string& dir);
 // Creates `dir` if needed and writes both files atomically. INVALID_ARGUMENT when the factors do not
 // match config.r or their declared sizes.

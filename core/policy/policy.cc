@@ -43,6 +43,7 @@ using ::flare::NowS;
 struct Entry {
   TorchAdapter adapter;                                                  // VlaNet models
   std::shared_ptr<const internal::TorchScriptAdapter> ts_adapter;        // TorchScript models
+  torch::Tensor act_mean, act_std;  // [1, K * A]: the adapter's own action normalisation, or undefined
   AdapterInfo info;
 };
 
@@ -166,6 +167,24 @@ absl::StatusOr<AdapterInfo> Policy::LoadAdapter(const std::string& adapter_id, c
       auto t = internal::FromLoraAdapter(*adapter, *impl_->net);
       if (!t.ok()) return t.status();
       entry->adapter = std::move(*t);
+    }
+    const LoraConfig& lc = adapter->config;
+    if (!lc.action_mean.empty()) {
+      const ModelConfig& c = config();
+      if (impl_->ts) {
+        return absl::FailedPreconditionError(absl::StrCat(
+            "adapter '", adapter_id, "' carries its own action normalisation, which TorchScript models do not apply"));
+      }
+      if (static_cast<int>(lc.action_mean.size()) != c.action_dim) {
+        return absl::FailedPreconditionError(absl::StrCat("adapter '", adapter_id, "' normalises ", lc.action_mean.size(),
+                                                          " action dimensions but the model has ", c.action_dim));
+      }
+      auto row = [&](const std::vector<float>& v) {
+        return torch::from_blob(const_cast<float*>(v.data()), {1, static_cast<int64_t>(v.size())}, torch::kFloat)
+            .repeat({1, c.chunk});
+      };
+      entry->act_mean = row(lc.action_mean);
+      entry->act_std = row(lc.action_std);
     }
   } catch (const c10::Error& e) {
     return absl::InternalError(absl::StrCat("libtorch: ", e.what_without_backtrace()));
@@ -323,7 +342,18 @@ std::vector<absl::StatusOr<InferResult>> Policy::InferBatch(const std::vector<In
       }
       y = impl_->net->Forward(x, images, lang, adapter_rows, false, noise);
     }
-    y = (y * impl_->act_std + impl_->act_mean).clamp(-1.0, 1.0).contiguous();
+    // Each row is decoded with its adapter's action normalisation when it has one, else the backbone's.
+    torch::Tensor act_mean = impl_->act_mean, act_std = impl_->act_std;
+    if (std::any_of(entries.begin(), entries.end(), [](const auto& e) { return e && e->act_mean.defined(); })) {
+      act_mean = act_mean.repeat({n, 1});
+      act_std = act_std.repeat({n, 1});
+      for (int64_t i = 0; i < n; ++i) {
+        if (!entries[i] || !entries[i]->act_mean.defined()) continue;
+        act_mean[i].copy_(entries[i]->act_mean[0]);
+        act_std[i].copy_(entries[i]->act_std[0]);
+      }
+    }
+    y = (y * act_std + act_mean).clamp(-1.0, 1.0).contiguous();
     const double dt = NowS() - t0;
     const float* p = y.data_ptr<float>();
     const int K = c.chunk, A = c.action_dim;

@@ -184,6 +184,9 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
   if (o.steps < 1 || o.batch_size < 1 || !(o.lr > 0)) return absl::InvalidArgumentError("steps, batch size and lr must be positive");
   const bool adapter_mode = !o.backbone_dir.empty();
   if (adapter_mode && o.adapter_name.empty()) return absl::InvalidArgumentError("--adapter NAME is required with --backbone");
+  if (o.own_action_norm && !adapter_mode) {
+    return absl::InvalidArgumentError("own action normalisation is for adapters (--backbone); a backbone always has its own");
+  }
   if (adapter_mode && (o.rank < 1 || !(o.alpha > 0))) return absl::InvalidArgumentError("--rank and alpha must be positive");
   if (o.lr_schedule != "constant" && o.lr_schedule != "cosine") {
     return absl::InvalidArgumentError(absl::StrCat("lr schedule must be \"constant\" or \"cosine\", got \"", o.lr_schedule, "\""));
@@ -226,7 +229,12 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
       if (!w.ok()) return w.status();
       if (auto s = net->FromSafetensors(*w); !s.ok()) return s;
     }
-    const Normalizer& nz = config.norm;
+    Normalizer nz = config.norm;
+    if (adapter_mode && o.own_action_norm) {
+      const Normalizer own = ComputeNormalizer(data.train, F, A);
+      nz.act_mean = own.act_mean;
+      nz.act_std = own.act_std;
+    }
     auto row = [](const std::vector<float>& v) {
       return torch::from_blob(const_cast<float*>(v.data()), {1, static_cast<int64_t>(v.size())}, torch::kFloat).clone();
     };
@@ -321,6 +329,10 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
         lc.task_id = data.task_ids.size() == 1 ? data.task_ids[0] : "";
         lc.reset_object = o.reset_object;
         lc.instruction = data.instructions.size() == 1 ? data.instructions[0] : "";
+        if (o.own_action_norm) {
+          lc.action_mean = nz.act_mean;
+          lc.action_std = nz.act_std;
+        }
         if (auto s = WritePeftAdapter(o.out_dir, internal::ToLoraAdapter(adapter, lc)); !s.ok()) return s;
       } else {
         if (auto s = WriteSafetensors((fs::path(o.out_dir) / kModelWeightsFile).string(), net->ToSafetensors()); !s.ok()) return s;
@@ -387,7 +399,8 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
                       {"valid_loss", report.valid_loss}, {"seconds", report.seconds},
                       {"batch_size", o.batch_size},      {"lr", o.lr}, {"lr_schedule", o.lr_schedule}, {"seed", o.seed},
                       {"data", o.data_paths},            {"trainable_parameters", report.trainable_parameters},
-                      {"rank", adapter_mode ? o.rank : 0}, {"threads", o.num_threads}};
+                      {"rank", adapter_mode ? o.rank : 0}, {"threads", o.num_threads},
+                      {"own_action_norm", adapter_mode && o.own_action_norm}};
     if (auto s = WriteFileAtomically((fs::path(o.out_dir) / "training_log.json").string(), log.dump(1) + "\n"); !s.ok()) return s;
   } catch (const c10::Error& e) {
     return absl::InternalError(absl::StrCat("libtorch: ", e.what_without_backtrace()));

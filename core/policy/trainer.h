@@ -39,6 +39,9 @@ struct TrainOptions {
   int eval_every = 1000;        // validation loss every this many steps
   bool resume = true;           // continue from <out_dir>/checkpoint when present
   int max_demos = 0;            // per file; 0 = all
+  // Adapter mode: normalise the actions with this data's own statistics (stored in the adapter)
+  // rather than the backbone's; for skills whose motions the backbone's data never held.
+  bool own_action_norm = false;
   ModelConfig model;            // architecture of a new backbone (normalisation is computed)
   // Called after every step: step (1-based), total, training loss, latest validation loss (NaN before the first).
   std::function<void(int, int, double, double)> on_step;

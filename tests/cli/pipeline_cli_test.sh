@@ -1,0 +1,70 @@
+#!/usr/bin/env bash
+# `flare pipeline` end to end at toy sizes on a toy backbone: every stage runs once and records
+# itself, a second run skips them all, --from re-runs a stage and those after it, and bad options
+# are refused by name before any work.
+set -euo pipefail
+out="$1"
+rm -rf "$out" && mkdir -p "$out"
+flare="$FLARE_BIN/flare"
+
+# A toy backbone (the shipped one would do, but the test must not depend on models/).
+"$flare" demos --task stack_three_d0 --n 2 --workers 1 --out "$out/demos.hdf5" > /dev/null 2>&1
+"$flare" train --data "$out/demos.hdf5" --out "$out/backbone" --steps 20 --batch 16 --hidden 16 --chunk 4 > /dev/null 2>&1
+
+small=(--task stack_three_d0 --backbone "$out/backbone" --n_source 2 --n 2 --steps 10 --batch 16 --mine 2
+       --reset_demos 2 --synthetic 2 --trials 1 --skill_trials 1)
+"$flare" pipeline "${small[@]}" --own_action_norm --out "$out/p" > "$out/run1.txt" 2> "$out/run1.err"
+grep -q "all stages done" "$out/run1.err"
+grep -q "stage 10/10 closed-loop" "$out/run1.err"
+
+/usr/bin/python3 - "$out/p" <<'PY'
+import json, os, sys, h5py, sqlite3
+d = sys.argv[1]
+p = json.load(open(os.path.join(d, "pipeline.json")))
+assert p["complete"] and p["task"] == "stack_three_d0", p
+names = [s["stage"] for s in p["stages"]]
+assert names == ["source", "retry-data", "retry-adapter", "mine", "assets", "reset-demos", "reset-data",
+                 "reset-adapters", "skill-eval", "closed-loop"], names
+for s in p["stages"]:
+    assert s["exit_code"] == 0 and s["seconds"] >= 0 and s["commands"], s
+    assert os.path.exists(os.path.join(d, "stages", s["stage"] + ".json")), s["stage"]
+# The files each stage hands to the next.
+for f in ["source.hdf5", "retry.hdf5", "mine/summary.json", "reset_src_cubeC.hdf5", "reset_cubeC.hdf5",
+          "model/adapters/stack_three_d0/adapter_config.json",
+          "model/adapters/stack_three_d0_reset_cubeC/adapter_config.json", "eval/results.sqlite"]:
+    assert os.path.exists(os.path.join(d, f)), f
+with h5py.File(os.path.join(d, "retry.hdf5"), "r") as f:
+    assert len(f["data"]) == 2
+# Mining two toy episodes finds no tilted cube, so the skill's assets are synthetic, and said so.
+assets = [s for s in p["stages"] if s["stage"] == "assets"][0]
+assert assets["mined_assets"]["cubeC"] + assets["synthetic_assets"].get("cubeC", 0) > 0, assets
+# With --own_action_norm the reset adapter is decoded with its own action statistics.
+st = open(os.path.join(d, "model/adapters/stack_three_d0_reset_cubeC/adapter_model.safetensors"), "rb").read()
+n = int.from_bytes(st[:8], "little")
+meta = json.loads(st[8:8 + n])["__metadata__"]
+assert len(json.loads(meta["flare_action_std"])) == 7 and meta["flare_reset_object"] == "cubeC", meta
+rows = sqlite3.connect(os.path.join(d, "eval/results.sqlite")).execute("select count(*) from episodes").fetchone()
+assert rows[0] == 2, rows
+print("pipeline files ok")
+PY
+
+# A second run does nothing; --from re-runs that stage and the later ones only.
+"$flare" pipeline "${small[@]}" --out "$out/p" > /dev/null 2> "$out/run2.err"
+test "$(grep -c "done earlier" "$out/run2.err")" -eq 10
+"$flare" pipeline "${small[@]}" --out "$out/p" --from skill-eval > /dev/null 2> "$out/run3.err"
+test "$(grep -c "done earlier" "$out/run3.err")" -eq 8
+grep -q "stage 9/10 skill-eval: 1 command" "$out/run3.err"
+
+# Bad options.
+set +e
+"$flare" pipeline "${small[@]}" --out "$out/bad" --from polishing 2> "$out/err1.txt"; rc1=$?
+"$flare" pipeline "${small[@]}" --out "$out/bad" --skills lid 2> "$out/err2.txt"; rc2=$?
+"$flare" pipeline --task stack_three_d0 --out "$out/bad" --backbone "$out/nowhere" 2> "$out/err3.txt"; rc3=$?
+"$flare" pipeline "${small[@]}" --out "$out/bad" --n 0 2> "$out/err4.txt"; rc4=$?
+set -e
+test "$rc1" -eq 1 && grep -q "no stage 'polishing'" "$out/err1.txt"
+test "$rc2" -eq 1 && grep -q "stack_three_d0 has no reset skill 'lid'" "$out/err2.txt"
+test "$rc3" -eq 1 && grep -q "no backbone at" "$out/err3.txt"
+test "$rc4" -eq 1 && grep -q -- "--n must be >= 1, got 0" "$out/err4.txt"
+test ! -e "$out/bad/stages"
+echo "pipeline cli ok"
