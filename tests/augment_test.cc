@@ -75,6 +75,28 @@ TEST(AugmentGeometryTest, TransformSegmentWithUnmovedObjectIsIdentity) {
   }
 }
 
+TEST(AugmentGeometryTest, ASymmetricObjectTurnedByItsPeriodGivesTheSameSegment) {
+  std::mt19937_64 rng(5);
+  const Pose X_W_src = RandomPose(rng);
+  const std::vector<Pose> targets = {RandomPose(rng), RandomPose(rng)};
+  // The same object now turned by 5 periods of 30 degrees plus 4 degrees about its own z axis.
+  Pose X_W_now = X_W_src;
+  X_W_now.p += Eigen::Vector3d(0.05, -0.02, 0);
+  const double period = M_PI / 6, kDeg = M_PI / 180;
+  X_W_now.q = X_W_src.q * Eigen::Quaterniond(Eigen::AngleAxisd(5 * period + 4 * kDeg, Eigen::Vector3d::UnitZ()));
+  const Pose sym = NearestSymmetricFrame(X_W_now, X_W_src, period);
+  EXPECT_NEAR(AngleBetween(sym.q, X_W_src.q), 4 * kDeg, 1e-9);
+  EXPECT_LT(PosErr(sym, X_W_now), 1e-12);
+  // Re-targeted through the symmetric frame, the segment only shifts and turns by 4 degrees; through
+  // the raw frame it swings 154 degrees around the object.
+  const std::vector<Pose> out = TransformSegment(targets, X_W_src, sym);
+  const std::vector<Pose> raw = TransformSegment(targets, X_W_src, X_W_now);
+  EXPECT_NEAR(AngleBetween(out[0].q, targets[0].q), 4 * kDeg, 1e-9);
+  EXPECT_NEAR(AngleBetween(raw[0].q, targets[0].q), 154 * kDeg, 1e-9);
+  // No symmetry: unchanged.
+  EXPECT_LT(AngleBetween(NearestSymmetricFrame(X_W_now, X_W_src, 0).q, X_W_now.q), 1e-12);
+}
+
 TEST(AugmentGeometryTest, ComposeAndInverseOfAKnownTransform) {
   Pose X_AB;
   X_AB.p = Eigen::Vector3d(1, 0, 0);

@@ -63,6 +63,20 @@ TEST(TaskSpecTest, RejectsMissingTerminationSignalBeforeTheLastSubtask) {
   EXPECT_THAT(spec.status().message(), HasSubstr("subtasks[0].term_signal"));
 }
 
+TEST(TaskSpecTest, ReadsAndChecksASubtaskObjectsYawSymmetry) {
+  std::string text = kValid;
+  const size_t at = text.find("\"term_signal\": \"grasp\"");
+  text.insert(at, "\"yaw_symmetry_rad\": 1.5707963, ");
+  auto spec = ParseTaskSpec(text, "t.json");
+  ASSERT_TRUE(spec.ok()) << spec.status();
+  EXPECT_DOUBLE_EQ(spec->subtasks[0].yaw_symmetry_rad, 1.5707963);
+  EXPECT_DOUBLE_EQ(spec->subtasks[1].yaw_symmetry_rad, 0.0);
+  text.replace(text.find("1.5707963"), 9, "-1");
+  auto bad = ParseTaskSpec(text, "t.json");
+  EXPECT_EQ(bad.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(bad.status().message(), HasSubstr("subtasks[0].yaw_symmetry_rad"));
+}
+
 TEST(TaskSpecTest, UnknownTaskIsNotFoundAndListsKnownIds) {
   auto spec = LoadTaskSpec(DefaultTaskConfigDir(), "no_such_task");
   EXPECT_EQ(spec.status().code(), absl::StatusCode::kNotFound);

@@ -113,6 +113,23 @@ std::vector<Pose> TransformSegment(const std::vector<Pose>& X_W_targets_src, con
   return out;
 }
 
+Pose NearestSymmetricFrame(const Pose& X_W_obj, const Pose& X_W_ref, double period_rad) {
+  if (!(period_rad > 0)) return X_W_obj;
+  const int n = std::max(1, static_cast<int>(std::lround(2 * M_PI / period_rad)));
+  Pose best = X_W_obj;
+  double best_angle = AngleBetween(X_W_obj.q, X_W_ref.q);
+  for (int k = 1; k < n; ++k) {
+    Pose c = X_W_obj;
+    c.q = (X_W_obj.q * Eigen::Quaterniond(Eigen::AngleAxisd(k * period_rad, Eigen::Vector3d::UnitZ()))).normalized();
+    const double a = AngleBetween(c.q, X_W_ref.q);
+    if (a < best_angle) {
+      best_angle = a;
+      best = c;
+    }
+  }
+  return best;
+}
+
 Pose HeldObjectCorrection(const Pose& X_WE_src, const Pose& X_WO_src, const Pose& X_WE_now, const Pose& X_WO_now) {
   const Pose X_EO_src = Compose(Inverse(X_WE_src), X_WO_src);
   const Pose X_EO_now = Compose(Inverse(X_WE_now), X_WO_now);
@@ -245,7 +262,8 @@ absl::StatusOr<AttemptResult> Generator::Attempt(uint64_t seed, int64_t index) {
       std::vector<std::pair<double, int>> dist;
       for (int k = 0; k < n_src; ++k) {
         const SourceDemo& d = source_.demos[k];
-        dist.push_back({PoseDistance(d.subtask_object_pose_W[i][seg_start(d, i)], X_W_obj_now), k});
+        const Pose& X_src = d.subtask_object_pose_W[i][seg_start(d, i)];
+        dist.push_back({PoseDistance(X_src, NearestSymmetricFrame(X_W_obj_now, X_src, st.yaw_symmetry_rad)), k});
       }
       std::sort(dist.begin(), dist.end());
       const int k = std::clamp(spec.nearest_k, 1, n_src);
@@ -256,7 +274,9 @@ absl::StatusOr<AttemptResult> Generator::Attempt(uint64_t seed, int64_t index) {
     rec.src_demo_labels.push_back(d.name);
     const int s = seg_start(d, i), e = seg_end(d, i);
     const std::vector<Pose> src(d.target_pose_W.begin() + s, d.target_pose_W.begin() + e);
-    std::vector<Pose> targets = TransformSegment(src, d.subtask_object_pose_W[i][s], X_W_obj_now);
+    const Pose& X_W_obj_src = d.subtask_object_pose_W[i][s];
+    std::vector<Pose> targets =
+        TransformSegment(src, X_W_obj_src, NearestSymmetricFrame(X_W_obj_now, X_W_obj_src, st.yaw_symmetry_rad));
     if (o.held_object_correction && i > 0 && env.IsGrasping(spec.subtasks[i - 1].object)) {
       const std::string& held = spec.subtasks[i - 1].object;
       const Pose correction = HeldObjectCorrection(d.eef_pose_W[s], d.subtask_object_pose_W[i - 1][s],

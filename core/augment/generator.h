@@ -110,6 +110,11 @@ std::vector<Pose> InterpolateSteps(const Pose& X_from, const Pose& X_to, int n);
 std::vector<Pose> TransformSegment(const std::vector<Pose>& X_W_targets_src, const Pose& X_W_obj_src,
                                    const Pose& X_W_obj_now);
 
+// The copy of X_W_obj turned about its own z axis by a multiple of `period_rad` whose rotation is
+// nearest X_W_ref's: an object with that symmetry looks the same in either frame. period_rad <= 0
+// returns X_W_obj unchanged.
+Pose NearestSymmetricFrame(const Pose& X_W_obj, const Pose& X_W_ref, double period_rad);
+
 // The right-multiplied correction of the held-object option: X_EO_src * inverse(X_EO_now), with
 // X_EO = inverse(X_WE) * X_WO the held object in the grip-site frame. A hand at X_WE_src * correction
 // holds the object (as it sits now) at the pose it had in the source.

@@ -4,8 +4,8 @@
 
 namespace flare::orch {
 
-InProcessSim::InProcessSim(std::string config_dir, int image_px)
-    : config_dir_(std::move(config_dir)), image_px_(image_px) {}
+InProcessSim::InProcessSim(std::string config_dir, int image_px, int observation_image_px)
+    : config_dir_(std::move(config_dir)), image_px_(image_px), observation_image_px_(observation_image_px) {}
 InProcessSim::~InProcessSim() = default;
 
 absl::StatusOr<sim::Observation> InProcessSim::Reset(const std::string& task_id, uint64_t seed) {
@@ -13,14 +13,14 @@ absl::StatusOr<sim::Observation> InProcessSim::Reset(const std::string& task_id,
     absl::StatusOr<sim::TaskSpec> spec = sim::LoadTaskSpec(config_dir_, task_id);
     if (!spec.ok()) return spec.status();
     sim::EnvOptions opts;
-    opts.image_width_px = opts.image_height_px = image_px_;
+    opts.image_width_px = opts.image_height_px = observation_image_px_ > 0 ? observation_image_px_ : image_px_;
     absl::StatusOr<std::unique_ptr<sim::Env>> env = sim::Env::Create(*spec, opts);
     if (!env.ok()) return env.status();
     env_ = std::move(*env);
     task_id_ = task_id;
   }
   if (absl::Status s = env_->Reset(seed); !s.ok()) return s;
-  return env_->Observe(false);
+  return env_->Observe(observation_image_px_ > 0);
 }
 
 absl::StatusOr<SimStepOut> InProcessSim::Step(const sim::Action& action) {
@@ -28,7 +28,7 @@ absl::StatusOr<SimStepOut> InProcessSim::Step(const sim::Action& action) {
   absl::StatusOr<sim::StepResult> r = env_->Step(action);
   if (!r.ok()) return r.status();
   SimStepOut out;
-  out.observation = env_->Observe(false);
+  out.observation = env_->Observe(observation_image_px_ > 0);
   out.success = r->success;
   return out;
 }

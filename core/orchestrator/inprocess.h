@@ -12,8 +12,10 @@ namespace flare::orch {
 
 class InProcessSim : public SimLink {
  public:
-  // Environments are built per task on first use, from `config_dir`.
-  explicit InProcessSim(std::string config_dir, int image_px = 84);
+  // Environments are built per task on first use, from `config_dir`. `image_px`: the monitor's
+  // frames. `observation_image_px` > 0: every observation also carries the cameras at that size
+  // (what an rgb policy reads); 0: observations are low_dim only.
+  explicit InProcessSim(std::string config_dir, int image_px = 84, int observation_image_px = 0);
   ~InProcessSim() override;
 
   absl::StatusOr<sim::Observation> Reset(const std::string& task_id, uint64_t seed) override;
@@ -29,6 +31,7 @@ class InProcessSim : public SimLink {
  private:
   std::string config_dir_;
   int image_px_;
+  int observation_image_px_;
   std::string task_id_;
   std::unique_ptr<sim::Env> env_;
 };

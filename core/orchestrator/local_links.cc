@@ -12,6 +12,7 @@ absl::StatusOr<std::vector<sim::Action>> LocalPolicy::Infer(const PolicyQuery& q
   policy::InferRequest req;
   req.adapter_id = query.adapter_id;
   req.low_dim = query.observation.low_dim;
+  req.images = query.observation.images;  // present when the sim renders them for an rgb policy
   req.instruction = query.instruction;
   absl::StatusOr<policy::InferResult> r = policy_->Infer(req);
   if (!r.ok()) return r.status();

@@ -1,3 +1,4 @@
+#include <cmath>
 #include "core/sim/task_spec.h"
 
 #include <algorithm>
@@ -100,6 +101,14 @@ absl::StatusOr<TaskSpec> ParseTaskSpec(const std::string& json_text, const std::
       Subtask st;
       st.object = s.at("object").get<std::string>();
       st.term_signal = s.value("term_signal", std::string());
+      if (s.contains("yaw_symmetry_rad")) {
+        const json& y = s.at("yaw_symmetry_rad");
+        if (!y.is_number() || y.get<double>() < 0 || y.get<double>() > 2 * M_PI) {
+          return FieldError(source, absl::StrCat("subtasks[", spec.subtasks.size(), "].yaw_symmetry_rad"),
+                            "must be a number of radians in [0, 2 pi]");
+        }
+        st.yaw_symmetry_rad = y.get<double>();
+      }
       spec.subtasks.push_back(st);
     }
     if (spec.subtasks.empty()) return FieldError(source, "subtasks", "at least one subtask is required");

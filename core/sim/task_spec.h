@@ -28,6 +28,11 @@ struct PlacementRange {
 struct Subtask {
   std::string object;
   std::string term_signal;
+  // The object's symmetry about its own z axis (radians; 0: none). Augmentation re-targets the
+  // segment to the symmetric copy of the object's frame nearest the source's, so an object that
+  // looks the same turned by this angle (the pod's 12-sided prism: pi/6) does not swing the whole
+  // approach around it.
+  double yaw_symmetry_rad = 0;
 };
 
 // An object-centric reset skill (FLARE's "Reset"): the object it restores and its instruction.

@@ -40,6 +40,19 @@ absl::StatusOr<std::vector<std::string>> RemoteAdapterIds(const std::string& add
   return ids;
 }
 
+// The camera size every observation must carry for flare-policy at `address` (0: a low_dim model).
+absl::StatusOr<int> RemoteObservationImagePx(const std::string& address, const services::ClientSecurity& security) {
+  auto stub = v1::PolicyService::NewStub(services::MakeChannel(address, security));
+  v1::GetPolicyInfoRequest req;
+  v1::GetPolicyInfoResponse resp;
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
+  if (auto s = services::FromGrpcStatus(stub->GetPolicyInfo(&ctx, req, &resp)); !s.ok()) {
+    return absl::Status(s.code(), absl::StrCat("flare-policy at ", address, " GetPolicyInfo: ", s.message()));
+  }
+  return resp.required_images_size() > 0 ? resp.image_size_px() : 0;
+}
+
 }  // namespace
 
 absl::StatusOr<MethodAdapters> AdaptersFor(const std::string& task_id, Method method,
@@ -80,10 +93,38 @@ absl::StatusOr<FarmSetup> MakeFarm(const FarmOptions& o) {
   const std::string config_dir = o.config_dir.empty() ? sim::DefaultTaskConfigDir() : o.config_dir;
   std::vector<std::string> parts;
 
+  // The policy first: an rgb policy needs every observation to carry its cameras at its size.
+  if (o.policy_address.empty()) {
+    const std::string dir = o.model_dir.empty() ? ProjectRoot() + "/models/vla_lowdim" : o.model_dir;
+    absl::StatusOr<std::unique_ptr<policy::Policy>> p = policy::Policy::Load(dir);
+    if (!p.ok()) return absl::Status(p.status().code(), absl::StrCat("policy model ", dir, ": ", p.status().message()));
+    std::shared_ptr<policy::Policy> shared(std::move(*p));
+    for (const policy::AdapterInfo& a : shared->ListAdapters()) setup.adapter_ids.push_back(a.adapter_id);
+    if (shared->config().obs_mode == "rgb") link_options.observation_image_px = shared->config().image_size;
+    setup.links.make_policy = [shared]() -> absl::StatusOr<std::unique_ptr<PolicyLink>> {
+      return std::unique_ptr<PolicyLink>(new LocalPolicy(shared));
+    };
+    parts.push_back(absl::StrCat("policy: in-process (", dir, ")"));
+  } else {
+    absl::StatusOr<std::vector<std::string>> ids = RemoteAdapterIds(o.policy_address, o.security);
+    if (!ids.ok()) return ids.status();
+    setup.adapter_ids = *ids;
+    absl::StatusOr<int> px = RemoteObservationImagePx(o.policy_address, o.security);
+    if (!px.ok()) return px.status();
+    link_options.observation_image_px = *px;
+    const std::string addr = o.policy_address;
+    setup.links.make_policy = [addr, link_options]() { return ConnectPolicy(addr, link_options); };
+    setup.links.check_adapter = [addr, link_options](const std::string& id) {
+      return CheckAdapterLoaded(addr, id, link_options);
+    };
+    parts.push_back(absl::StrCat("policy: gRPC (", addr, ")"));
+  }
+
   if (o.sim_addresses.empty()) {
     setup.links.num_sim_replicas = 1;
-    setup.links.make_sim = [config_dir](int) -> absl::StatusOr<std::unique_ptr<SimLink>> {
-      return std::unique_ptr<SimLink>(new InProcessSim(config_dir));
+    const int obs_px = link_options.observation_image_px;
+    setup.links.make_sim = [config_dir, obs_px](int) -> absl::StatusOr<std::unique_ptr<SimLink>> {
+      return std::unique_ptr<SimLink>(new InProcessSim(config_dir, 84, obs_px));
     };
     parts.push_back("sim: in-process");
   } else {
@@ -94,28 +135,6 @@ absl::StatusOr<FarmSetup> MakeFarm(const FarmOptions& o) {
     setup.links.num_sim_replicas = static_cast<int>(addrs.size());
     setup.links.make_sim = [addrs, link_options](int replica) { return ConnectSim(addrs[replica], link_options); };
     parts.push_back(absl::StrCat("sim: ", addrs.size(), " replica(s) over gRPC (", absl::StrJoin(addrs, ", "), ")"));
-  }
-
-  if (o.policy_address.empty()) {
-    const std::string dir = o.model_dir.empty() ? ProjectRoot() + "/models/vla_lowdim" : o.model_dir;
-    absl::StatusOr<std::unique_ptr<policy::Policy>> p = policy::Policy::Load(dir);
-    if (!p.ok()) return absl::Status(p.status().code(), absl::StrCat("policy model ", dir, ": ", p.status().message()));
-    std::shared_ptr<policy::Policy> shared(std::move(*p));
-    for (const policy::AdapterInfo& a : shared->ListAdapters()) setup.adapter_ids.push_back(a.adapter_id);
-    setup.links.make_policy = [shared]() -> absl::StatusOr<std::unique_ptr<PolicyLink>> {
-      return std::unique_ptr<PolicyLink>(new LocalPolicy(shared));
-    };
-    parts.push_back(absl::StrCat("policy: in-process (", dir, ")"));
-  } else {
-    absl::StatusOr<std::vector<std::string>> ids = RemoteAdapterIds(o.policy_address, o.security);
-    if (!ids.ok()) return ids.status();
-    setup.adapter_ids = *ids;
-    const std::string addr = o.policy_address;
-    setup.links.make_policy = [addr, link_options]() { return ConnectPolicy(addr, link_options); };
-    setup.links.check_adapter = [addr, link_options](const std::string& id) {
-      return CheckAdapterLoaded(addr, id, link_options);
-    };
-    parts.push_back(absl::StrCat("policy: gRPC (", addr, ")"));
   }
 
   if (o.arbiter_address.empty()) {

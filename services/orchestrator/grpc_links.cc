@@ -40,19 +40,21 @@ absl::Status WithContext(const absl::Status& s, const std::string& what) {
   return absl::Status(s.code(), absl::StrCat(what, ": ", s.message()));
 }
 
-void ObservationFromProto(const v1::Observation& p, sim::Observation* o) {
-  o->time_s = p.time_s();
-  o->step = p.step();
-  o->low_dim.clear();
-  for (const auto& [k, v] : p.low_dim()) o->low_dim[k].assign(v.values().begin(), v.values().end());
-}
-
 sim::Image ImageFromProto(const v1::Image& p) {
   sim::Image img;
   img.width_px = p.width_px();
   img.height_px = p.height_px();
   img.rgb.assign(p.rgb().begin(), p.rgb().end());
   return img;
+}
+
+void ObservationFromProto(const v1::Observation& p, sim::Observation* o) {
+  o->time_s = p.time_s();
+  o->step = p.step();
+  o->low_dim.clear();
+  for (const auto& [k, v] : p.low_dim()) o->low_dim[k].assign(v.values().begin(), v.values().end());
+  o->images.clear();
+  for (const v1::NamedImage& named : p.images()) o->images[named.name()] = ImageFromProto(named.image());
 }
 
 Pose PoseFromProto(const v1::Pose& p) {
@@ -73,8 +75,10 @@ class GrpcSim : public SimLink {
       Close();
       v1::CreateSessionRequest req;
       req.set_task_id(task_id);
-      req.set_image_width_px(opts_.image_px);
-      req.set_image_height_px(opts_.image_px);
+      const int px = opts_.observation_image_px > 0 ? opts_.observation_image_px : opts_.image_px;
+      req.set_image_width_px(px);
+      req.set_image_height_px(px);
+      req.set_render_images(opts_.observation_image_px > 0);
       v1::CreateSessionResponse resp;
       grpc::ClientContext ctx;
       ctx.set_deadline(After(opts_.create_session_deadline_s));
@@ -226,6 +230,13 @@ class GrpcPolicy : public PolicyLink {
     for (const auto& [k, v] : q.observation.low_dim) {
       auto& fl = (*o->mutable_low_dim())[k];
       for (double x : v) fl.add_values(x);
+    }
+    for (const auto& [name, img] : q.observation.images) {  // an rgb policy's cameras
+      v1::NamedImage* named = o->add_images();
+      named->set_name(name);
+      named->mutable_image()->set_width_px(img.width_px);
+      named->mutable_image()->set_height_px(img.height_px);
+      named->mutable_image()->set_rgb(img.rgb.data(), img.rgb.size());
     }
     v1::InferResponse resp;
     if (!stream_->Write(req) || !stream_->Read(&resp)) {

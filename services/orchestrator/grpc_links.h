@@ -17,7 +17,8 @@ struct GrpcLinkOptions {
   double create_session_deadline_s = 120.0;  // builds and compiles the task's model on the server
   double stream_deadline_s = 3600.0;  // one episode's streams
   double connect_timeout_s = 5.0;     // waiting for a channel at creation
-  int image_px = 84;
+  int image_px = 84;               // the monitor's frames
+  int observation_image_px = 0;    // > 0: observations carry the cameras at this size (an rgb policy)
   services::ClientSecurity security;  // TLS and bearer token of every channel (default: plaintext, none)
 };
 

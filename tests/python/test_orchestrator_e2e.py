@@ -125,6 +125,35 @@ def test_resume_after_kill_loses_and_duplicates_nothing(farm):
     assert sorted(g[2] for g in after) == [0, 1, 2, 3]
 
 
+def test_an_rgb_policy_gets_its_cameras_in_process_and_over_grpc(farm, tmp_path):
+    # A toy rgb model (cameras + proprio, no object poses) made from one demo recorded with images.
+    flare = farm["flare"]
+    data, model = str(tmp_path / "rgb.hdf5"), tmp_path / "rgb"
+    run([flare, "demos", "--task", TASK, "--n", "1", "--images", "--workers", "1", "--out", data])
+    run([flare, "train", "--data", data, "--out", str(model), "--obs_mode", "rgb", "--image_size", "84", "--steps",
+         "2", "--batch", "4", "--hidden", "16"])
+    run([flare, "train", "--data", data, "--out", str(model / "adapters" / f"{TASK}_retry"), "--backbone", str(model),
+         "--adapter", f"{TASK}_retry", "--rank", "2", "--steps", "2", "--batch", "4"])
+    common = ["eval", "--tasks", TASK, "--methods", "retry", "--trials", "1", "--horizon", "5", "--videos", "0"]
+    # In-process: the farm renders the model's cameras into every observation.
+    run([flare, *common, "--models", str(model), "--out", str(tmp_path / "local"), "--id", "rgb"])
+    # Over gRPC: the sim sessions are created with images at the size GetPolicyInfo names.
+    port = free_port()
+    proc = subprocess.Popen([os.path.join(farm["bin"], "flare-policy"), f"--port={port}", "--metrics_port=0",
+                             "--host=127.0.0.1", f"--model={model}"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        grpc.channel_ready_future(grpc.insecure_channel(f"127.0.0.1:{port}")).result(timeout=60)
+        run([flare, *common, "--sim", farm["remote"][1], "--policy", f"127.0.0.1:{port}", "--out",
+             str(tmp_path / "remote"), "--id", "rgb"])
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=20)
+    for where in ("local", "remote"):
+        (g,) = rows(tmp_path / where / "results.sqlite", "rgb")
+        assert g[4] in ("success", "failure"), (where, g)  # an episode that never got its images is an error
+
+
 def test_an_unreachable_service_is_named(farm):
     port = free_port()
     r = run([farm["flare"], "eval", "--tasks", TASK, "--methods", "retry", "--trials", "1", "--sim",
