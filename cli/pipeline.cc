@@ -12,7 +12,8 @@
 //   closed-loop     flare eval           retry and the oracle monitor       DIR/eval
 // A stage that finished writes DIR/stages/<name>.json (command lines, exit codes, seconds); a later
 // run skips it, so an interrupted pipeline continues where it stopped and `--from NAME` (or deleting
-// that file) re-runs a stage and everything after it. DIR/pipeline.json sums up the run.
+// that file) re-runs a stage and everything after it; `--until NAME` stops after that stage.
+// DIR/pipeline.json sums up the run.
 #include <fcntl.h>
 #include <unistd.h>
 
@@ -98,6 +99,7 @@ struct Pipeline {
   int trials = 50, skill_trials = 50, workers = 1;
   std::string lr = "1e-3", perturb_prob = "1", lr_schedule = "cosine";
   int from = 0;
+  int until = kNumStages - 1;  // the last stage to run
   bool own_action_norm = false;
   double t0 = 0, done_weight = 0, done_seconds = 0, total_weight = 0;
   json summary = json::array();
@@ -221,7 +223,7 @@ struct Pipeline {
 
   int Run() {
     t0 = NowS();
-    for (int i = 0; i < kNumStages; ++i) total_weight += kStageWeight[i];
+    for (int i = 0; i <= until; ++i) total_weight += kStageWeight[i];
     fs::create_directories(P("stages"));
     fs::create_directories(P("logs"));
     for (int i = 0; i < kNumStages; ++i) {
@@ -238,7 +240,7 @@ struct Pipeline {
       }
     }
     int final_rc = 0;
-    for (int i = 0; i < kNumStages; ++i) {
+    for (int i = 0; i <= until; ++i) {
       const std::string marker = P(absl::StrCat("stages/", kStages[i], ".json"));
       if (i == 0 && !source.empty() && source != P("source.hdf5")) {
         Header(i, absl::StrCat("given (--src ", source, ")"));
@@ -288,10 +290,10 @@ struct Pipeline {
       done_seconds += secs;
     }
     const json all = {{"task", task}, {"out", out}, {"backbone", backbone}, {"seconds", NowS() - t0},
-                      {"stages", summary}, {"complete", final_rc == 0}};
+                      {"stages", summary}, {"complete", final_rc == 0}, {"until", kStages[until]}};
     if (auto s = WriteFileAtomically(P("pipeline.json"), all.dump(1) + "\n"); !s.ok()) return Fail(s);
     std::fprintf(stderr, "\npipeline %s: %s in %s; stage times in %s\n", task.c_str(),
-                 final_rc == 0 ? "all stages done" : "stopped", Clock(NowS() - t0).c_str(), P("pipeline.json").c_str());
+                 final_rc != 0 ? "stopped" : until + 1 < kNumStages ? "stages done up to --until" : "all stages done", Clock(NowS() - t0).c_str(), P("pipeline.json").c_str());
     for (const json& r : summary) {
       if (r.is_object() && r.contains("seconds"))
         std::printf("  %-15s %8.1f s\n", r["stage"].get<std::string>().c_str(), r["seconds"].get<double>());
@@ -304,7 +306,7 @@ int RunPipeline(const std::vector<std::string>& argv) {
   auto args = ParseArgs(argv,
                         {"task", "out", "backbone", "src", "n_source", "n", "steps", "batch", "lr", "lr_schedule",
                          "perturb_prob", "mine", "reset_demos", "synthetic", "trials", "skill_trials", "workers",
-                         "from", "skills"},
+                         "from", "until", "skills"},
                         {"own_action_norm"});
   if (!args.ok()) return Fail(args.status());
   if (!args->Has("task") || !args->Has("out")) {
@@ -333,18 +335,18 @@ int RunPipeline(const std::vector<std::string>& argv) {
     if (*v < io.min) return Fail(absl::InvalidArgumentError(absl::StrCat("--", io.key, " must be >= ", io.min, ", got ", *v)));
     *io.out = *v;
   }
-  if (args->Has("from")) {
-    const std::string f = args->Get("from");
-    p.from = -1;
+  // A stage name to its index; -1 (with the error written) for a name that is none.
+  auto stage_of = [](const std::string& flag, const std::string& name) {
     for (int i = 0; i < kNumStages; ++i)
-      if (f == kStages[i]) p.from = i;
-    if (p.from < 0) {
-      return Fail(absl::InvalidArgumentError(absl::StrCat("--from: no stage '", f, "' (stages: ",
-                                                          absl::StrJoin(std::begin(kStages), std::end(kStages), ", "), ")")));
-    }
-  } else {
-    p.from = kNumStages;  // nothing forced: finished stages are skipped
-  }
+      if (name == kStages[i]) return i;
+    Fail(absl::InvalidArgumentError(absl::StrCat("--", flag, ": no stage '", name, "' (stages: ",
+                                                 absl::StrJoin(std::begin(kStages), std::end(kStages), ", "), ")")));
+    return -1;
+  };
+  p.from = kNumStages;  // nothing forced: finished stages are skipped
+  if (args->Has("from") && (p.from = stage_of("from", args->Get("from"))) < 0) return 1;
+  p.until = kNumStages - 1;
+  if (args->Has("until") && (p.until = stage_of("until", args->Get("until"))) < 0) return 1;
   if (!fs::exists(fs::path(p.backbone) / "policy_config.json")) {
     return Fail(absl::NotFoundError(absl::StrCat("no backbone at ", p.backbone, " (policy_config.json missing)")));
   }
@@ -371,7 +373,7 @@ const CommandRegistrar kReg(
     "pipeline",
     "pipeline --task T --out DIR [--backbone models/vla_lowdim] [--src SRC.hdf5] [--n 500] [--steps 6000]\n"
     "          [--mine 200] [--reset_demos 20] [--synthetic 30] [--trials 50] [--skill_trials 50] [--workers W]\n"
-    "          [--perturb_prob P] [--skills S1,S2] [--own_action_norm] [--from STAGE]\n"
+    "          [--perturb_prob P] [--skills S1,S2] [--own_action_norm] [--from STAGE] [--until STAGE]\n"
     "          FLARE end to end from the task's source demos: retry data and adapter, failure mining,\n"
     "          assets, reset demos, reset data and adapters, each skill alone, the closed loop",
     &RunPipeline);

@@ -55,16 +55,23 @@ test "$(grep -c "done earlier" "$out/run2.err")" -eq 10
 test "$(grep -c "done earlier" "$out/run3.err")" -eq 8
 grep -q "stage 9/10 skill-eval: 1 command" "$out/run3.err"
 
+# --until stops after a stage.
+"$flare" pipeline "${small[@]}" --out "$out/u" --until retry-data > /dev/null 2> "$out/run4.err"
+grep -q "stages done up to --until" "$out/run4.err"
+test -e "$out/u/retry.hdf5" && test ! -e "$out/u/stages/retry-adapter.json"
+
 # Bad options.
 set +e
 "$flare" pipeline "${small[@]}" --out "$out/bad" --from polishing 2> "$out/err1.txt"; rc1=$?
 "$flare" pipeline "${small[@]}" --out "$out/bad" --skills lid 2> "$out/err2.txt"; rc2=$?
 "$flare" pipeline --task stack_three_d0 --out "$out/bad" --backbone "$out/nowhere" 2> "$out/err3.txt"; rc3=$?
 "$flare" pipeline "${small[@]}" --out "$out/bad" --n 0 2> "$out/err4.txt"; rc4=$?
+"$flare" pipeline "${small[@]}" --out "$out/bad" --until the-end 2> "$out/err5.txt"; rc5=$?
 set -e
 test "$rc1" -eq 1 && grep -q "no stage 'polishing'" "$out/err1.txt"
 test "$rc2" -eq 1 && grep -q "stack_three_d0 has no reset skill 'lid'" "$out/err2.txt"
 test "$rc3" -eq 1 && grep -q "no backbone at" "$out/err3.txt"
 test "$rc4" -eq 1 && grep -q -- "--n must be >= 1, got 0" "$out/err4.txt"
+test "$rc5" -eq 1 && grep -q -- "--until: no stage 'the-end'" "$out/err5.txt"
 test ! -e "$out/bad/stages"
 echo "pipeline cli ok"
