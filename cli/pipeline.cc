@@ -43,9 +43,9 @@ using json = nlohmann::json;
 constexpr const char* kStages[] = {"source",    "retry-data",     "retry-adapter", "mine",       "assets",
                                    "reset-demos", "reset-data",   "reset-adapters", "skill-eval", "closed-loop"};
 constexpr int kNumStages = sizeof(kStages) / sizeof(kStages[0]);
-// Rough relative cost of each stage at the default sizes on the 2-core machine (docs/results.md),
-// for the pipeline's ETA before a stage has run.
-constexpr double kStageWeight[] = {1, 10, 12, 8, 2, 1, 12, 12, 3, 10};
+// Relative cost of each stage at the default sizes (tens of seconds in the stack_three_d0 run of
+// docs/reset.md): the progress bar's shares, and the ETA's extrapolation from the stages run so far.
+constexpr double kStageWeight[] = {0.4, 43, 33, 27, 0.5, 0.6, 25, 16, 6, 9};
 
 int Fail(const absl::Status& s) {
   std::fprintf(stderr, "flare pipeline: %s\n", s.ToString().c_str());
@@ -101,7 +101,9 @@ struct Pipeline {
   int from = 0;
   int until = kNumStages - 1;  // the last stage to run
   bool own_action_norm = false;
-  double t0 = 0, done_weight = 0, done_seconds = 0, total_weight = 0;
+  // done_weight: stages finished, run now or earlier (the bar); ran_weight and ran_seconds: those
+  // run by this invocation (the ETA's rate).
+  double t0 = 0, done_weight = 0, ran_weight = 0, ran_seconds = 0, total_weight = 0;
   json summary = json::array();
 
   std::string P(const std::string& rel) const { return (fs::path(out) / rel).string(); }
@@ -186,7 +188,7 @@ struct Pipeline {
   void Header(int stage, const std::string& what) {
     const double el = NowS() - t0;
     // Before any stage has run here the ETA is unknown; after, the seconds per unit of weight so far.
-    const double eta = done_weight > 0 ? done_seconds / done_weight * (total_weight - done_weight) : -1;
+    const double eta = ran_weight > 0 ? ran_seconds / ran_weight * (total_weight - done_weight) : -1;
     const int width = 30, filled = static_cast<int>(width * done_weight / total_weight);
     std::fprintf(stderr, "\npipeline %s [%s%s] stage %d/%d %s: %s  elapsed %s  ETA %s\n", task.c_str(),
                  std::string(filled, '#').c_str(), std::string(width - filled, '.').c_str(), stage + 1, kNumStages,
@@ -287,7 +289,8 @@ struct Pipeline {
       }
       if (auto s = WriteFileAtomically(marker, rec.dump(1) + "\n"); !s.ok()) return Fail(s);
       done_weight += kStageWeight[i];
-      done_seconds += secs;
+      ran_weight += kStageWeight[i];
+      ran_seconds += secs;
     }
     const json all = {{"task", task}, {"out", out}, {"backbone", backbone}, {"seconds", NowS() - t0},
                       {"stages", summary}, {"complete", final_rc == 0}, {"until", kStages[until]}};
