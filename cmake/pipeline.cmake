@@ -10,10 +10,7 @@ if(TARGET flare_reset)
     COMMAND ${CMAKE_COMMAND} -E env FLARE_BIN=${CMAKE_BINARY_DIR}/bin
             bash ${CMAKE_SOURCE_DIR}/tests/cli/mine_cli_test.sh ${CMAKE_BINARY_DIR}/mine_cli_test_out)
   set_tests_properties(mine_cli_test PROPERTIES TIMEOUT 600)
-endif()
-
-# `flare pipeline`: every stage at toy sizes, skipping finished stages, --from, bad options.
-if(TARGET flare_reset)
+  # `flare pipeline`: every stage at toy sizes, skipping finished stages, --from, --until, bad options.
   add_test(NAME pipeline_cli_test
     COMMAND ${CMAKE_COMMAND} -E env FLARE_BIN=${CMAKE_BINARY_DIR}/bin
             bash ${CMAKE_SOURCE_DIR}/tests/cli/pipeline_cli_test.sh ${CMAKE_BINARY_DIR}/pipeline_cli_test_out)

@@ -21,36 +21,43 @@
 namespace flare::orch {
 namespace {
 
-absl::StatusOr<std::vector<std::string>> RemoteAdapterIds(const std::string& address,
-                                                         const services::ClientSecurity& security) {
+// What the farm needs to know of flare-policy at `address` before it starts: the adapters it has
+// loaded, and the camera size every observation must carry (0: a low_dim model).
+struct RemotePolicyFacts {
+  std::vector<std::string> adapter_ids;
+  int observation_image_px = 0;
+};
+
+absl::StatusOr<RemotePolicyFacts> AskRemotePolicy(const std::string& address, const services::ClientSecurity& security) {
   auto ch = services::MakeChannel(address, security);
   if (!ch->WaitForConnected(std::chrono::system_clock::now() + std::chrono::seconds(5))) {
     return absl::UnavailableError(absl::StrCat("flare-policy at ", address, " is unreachable"));
   }
   auto stub = v1::PolicyService::NewStub(ch);
-  v1::ListAdaptersRequest req;
-  v1::ListAdaptersResponse resp;
-  grpc::ClientContext ctx;
-  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
-  if (auto s = services::FromGrpcStatus(stub->ListAdapters(&ctx, req, &resp)); !s.ok()) {
-    return absl::Status(s.code(), absl::StrCat("flare-policy at ", address, ": ", s.message()));
+  auto deadline = [](grpc::ClientContext* ctx) {
+    ctx->set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
+  };
+  auto failed = [&](const absl::Status& s, const char* rpc) {
+    return absl::Status(s.code(), absl::StrCat("flare-policy at ", address, *rpc ? " " : "", rpc, ": ", s.message()));
+  };
+  RemotePolicyFacts facts;
+  {
+    v1::ListAdaptersResponse resp;
+    grpc::ClientContext ctx;
+    deadline(&ctx);
+    if (auto s = services::FromGrpcStatus(stub->ListAdapters(&ctx, v1::ListAdaptersRequest(), &resp)); !s.ok()) {
+      return failed(s, "");  // the first call: its message is the service's as it is
+    }
+    for (const auto& a : resp.adapters()) facts.adapter_ids.push_back(a.adapter_id());
   }
-  std::vector<std::string> ids;
-  for (const auto& a : resp.adapters()) ids.push_back(a.adapter_id());
-  return ids;
-}
-
-// The camera size every observation must carry for flare-policy at `address` (0: a low_dim model).
-absl::StatusOr<int> RemoteObservationImagePx(const std::string& address, const services::ClientSecurity& security) {
-  auto stub = v1::PolicyService::NewStub(services::MakeChannel(address, security));
-  v1::GetPolicyInfoRequest req;
   v1::GetPolicyInfoResponse resp;
   grpc::ClientContext ctx;
-  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
-  if (auto s = services::FromGrpcStatus(stub->GetPolicyInfo(&ctx, req, &resp)); !s.ok()) {
-    return absl::Status(s.code(), absl::StrCat("flare-policy at ", address, " GetPolicyInfo: ", s.message()));
+  deadline(&ctx);
+  if (auto s = services::FromGrpcStatus(stub->GetPolicyInfo(&ctx, v1::GetPolicyInfoRequest(), &resp)); !s.ok()) {
+    return failed(s, "GetPolicyInfo");
   }
-  return resp.required_images_size() > 0 ? resp.image_size_px() : 0;
+  facts.observation_image_px = resp.required_images_size() > 0 ? resp.image_size_px() : 0;
+  return facts;
 }
 
 }  // namespace
@@ -106,12 +113,10 @@ absl::StatusOr<FarmSetup> MakeFarm(const FarmOptions& o) {
     };
     parts.push_back(absl::StrCat("policy: in-process (", dir, ")"));
   } else {
-    absl::StatusOr<std::vector<std::string>> ids = RemoteAdapterIds(o.policy_address, o.security);
-    if (!ids.ok()) return ids.status();
-    setup.adapter_ids = *ids;
-    absl::StatusOr<int> px = RemoteObservationImagePx(o.policy_address, o.security);
-    if (!px.ok()) return px.status();
-    link_options.observation_image_px = *px;
+    absl::StatusOr<RemotePolicyFacts> facts = AskRemotePolicy(o.policy_address, o.security);
+    if (!facts.ok()) return facts.status();
+    setup.adapter_ids = facts->adapter_ids;
+    link_options.observation_image_px = facts->observation_image_px;
     const std::string addr = o.policy_address;
     setup.links.make_policy = [addr, link_options]() { return ConnectPolicy(addr, link_options); };
     setup.links.check_adapter = [addr, link_options](const std::string& id) {
