@@ -23,7 +23,7 @@ int RunAugment(const std::vector<std::string>& argv) {
   auto args = ParseArgs(argv,
                         {"src", "out", "n", "task", "max-rot-deg", "max-trans-m", "workers", "seed", "attempts",
                          "max-attempts", "noise", "perturb-prob"},
-                        {"no-perturb", "images", "overwrite", "quiet", "held-object-correction", "clean-labels"});
+                        {"no-perturb", "images", "overwrite", "quiet", "held-object-correction", "held-object-tracking", "clean-labels"});
   if (!args.ok()) return Fail(args.status());
   if (!args->Has("src")) return Fail(absl::InvalidArgumentError("--src SRC.hdf5 is required"));
   const bool count_only = args->Has("attempts");
@@ -67,6 +67,7 @@ int RunAugment(const std::vector<std::string>& argv) {
   cfg.options.perturb_probability = *perturb_prob;
   cfg.options.images = args->Has("images");
   cfg.options.held_object_correction = args->Has("held-object-correction");
+  cfg.options.held_object_tracking = args->Has("held-object-tracking");
   cfg.options.clean_action_labels = args->Has("clean-labels");
   if (auto s = augment::ValidateOptions(cfg.options); !s.ok()) return Fail(s);
 
@@ -92,7 +93,9 @@ int RunAugment(const std::vector<std::string>& argv) {
       source->spec.id.c_str(), static_cast<long long>(summary->attempts), static_cast<long long>(summary->successes),
       100.0 * summary->efficiency(), 100 * ci.lo, 100 * ci.hi, cfg.options.perturb ? "on" : "off",
       cfg.options.max_rot_deg, cfg.options.max_trans_m,
-      absl::StrCat(cfg.options.held_object_correction ? ", held-object correction" : "",
+      absl::StrCat(cfg.options.held_object_tracking       ? ", held-object tracking"
+                   : cfg.options.held_object_correction ? ", held-object correction"
+                                                        : "",
                    cfg.options.clean_action_labels ? ", clean action labels" : "",
                    cfg.options.perturb && cfg.options.perturb_probability < 1
                        ? absl::StrFormat(", perturbation at %.0f%% of junctions", 100 * cfg.options.perturb_probability)
@@ -109,7 +112,7 @@ const CommandRegistrar kReg(
     "augment",
     "augment --src SRC.hdf5 --out OUT.hdf5 [--n 500] [--max-rot-deg 45] [--max-trans-m 0.5] [--no-perturb]\n"
     "          [--workers N] [--seed S] [--images] [--overwrite] [--task T] [--attempts K] [--max-attempts M]\n"
-    "          [--held-object-correction] [--clean-labels] [--perturb-prob P]\n"
+    "          [--held-object-correction] [--held-object-tracking] [--clean-labels] [--perturb-prob P]\n"
     "          generate validated demos from MimicGen-format source demos (perturbation & bridging)",
     &RunAugment);
 

@@ -621,6 +621,39 @@ TEST(AugmentAttemptTest, HeldObjectCorrectionAppliesOnlyWhenAskedAndHolding) {
   EXPECT_EQ(p->held_object_corrections, 0);
 }
 
+TEST(AugmentAttemptTest, HeldObjectTrackingCorrectsAgainAtEveryStepOfTheSegment) {
+  AugmentOptions o;
+  o.perturb = false;
+  o.held_object_correction = true;
+  auto once_gen = Generator::Create(StackSource(), o);
+  o.held_object_correction = false;
+  o.held_object_tracking = true;  // implies the correction at the segment's start
+  auto track_gen = Generator::Create(StackSource(), o);
+  ASSERT_TRUE(once_gen.ok() && track_gen.ok());
+  auto once = (*once_gen)->Attempt(16, 0);
+  auto track = (*track_gen)->Attempt(16, 0);
+  ASSERT_TRUE(once.ok() && track.ok());
+  ASSERT_EQ(once->held_object_corrections, 1);
+  EXPECT_EQ(track->held_object_corrections, 1);
+  const auto &a = once->record.target_pose_W, &b = track->record.target_pose_W;
+  // The second segment's first task step: up to it both attempts command the same targets.
+  const auto& kind = once->record.segment_kind;
+  size_t first = 0;
+  int segments = 0;
+  for (size_t t = 1; t < kind.size() && first == 0; ++t) {
+    if (kind[t] == static_cast<int>(data::SegmentKind::kTask) &&
+        kind[t - 1] == static_cast<int>(data::SegmentKind::kBridging) && ++segments == 2) {
+      first = t;
+    }
+  }
+  ASSERT_GT(first, 0u);
+  for (size_t t = 0; t <= first; ++t) EXPECT_LT(PosErr(a[t], b[t]), 1e-12) << t;
+  // After it, the cube's small motion in the fingers moves the tracked targets.
+  double most = 0;
+  for (size_t t = first + 1; t < std::min(a.size(), b.size()); ++t) most = std::max(most, PosErr(a[t], b[t]));
+  EXPECT_GT(most, 1e-6);
+}
+
 TEST(AugmentAttemptTest, SameSeedAndIndexGiveTheSameEpisode) {
   auto g1 = Generator::Create(StackSource(), AugmentOptions{});
   auto g2 = Generator::Create(StackSource(), AugmentOptions{});

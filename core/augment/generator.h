@@ -76,6 +76,11 @@ struct AugmentOptions {
   // X_EO_src * inverse(X_EO_now) (X_EO: the held object in the grip-site frame), so the held object,
   // rather than the hand, follows the source's path relative to the reference object.
   bool held_object_correction = false;
+  // Not in MimicGen (off by default; implies the correction): make the correction again at every
+  // step of the segment from the source's and the current hand-object poses at that step, so the
+  // held object keeps to the source's path even when it turns or slips in the fingers on the way
+  // (a pod tipping against the holder's rim).
+  bool held_object_tracking = false;
   // Not in MimicGen (off by default): the action noise still perturbs the executed actions, but the
   // recorded action is the noise-free one (DART's labelling): the states still show the drift the
   // noise causes, and the labels show the correction without the noise itself. The recorded actions
