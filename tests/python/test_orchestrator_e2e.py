@@ -111,8 +111,11 @@ def test_resume_after_kill_loses_and_duplicates_nothing(farm):
     db = out / "results.sqlite"
     deadline = time.time() + 300
     while time.time() < deadline:
-        if db.exists() and len(rows(db, "r")) >= 1:
-            break
+        try:
+            if db.exists() and len(rows(db, "r")) >= 1:
+                break
+        except sqlite3.OperationalError:
+            pass  # the file exists before its tables do: the eval is still opening it
         time.sleep(0.2)
     p.kill()
     p.wait()
