@@ -7,8 +7,8 @@ out="$1"
 rm -rf "$out" && mkdir -p "$out"
 flare="$FLARE_BIN/flare"
 
-"$flare" demos --task stack_three_d0 --n 2 --workers 1 --out "$out/demos.hdf5" > /dev/null 2>&1
-"$flare" train --data "$out/demos.hdf5" --out "$out/model" --steps 20 --batch 16 --hidden 16 --chunk 4 > /dev/null 2>&1
+source "$(dirname "$0")/toy_backbone.sh"
+toy_backbone "$out/model"
 "$flare" mine --task stack_three_d0 --model "$out/model" --adapter base --n 2 --workers 2 --out "$out/mine" \
   2> /dev/null | tee "$out/mine.txt"
 grep -q "2 episodes (seeds 200000-200001)" "$out/mine.txt"

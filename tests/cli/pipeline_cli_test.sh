@@ -7,9 +7,8 @@ out="$1"
 rm -rf "$out" && mkdir -p "$out"
 flare="$FLARE_BIN/flare"
 
-# A toy backbone (the shipped one would do, but the test must not depend on models/).
-"$flare" demos --task stack_three_d0 --n 2 --workers 1 --out "$out/demos.hdf5" > /dev/null 2>&1
-"$flare" train --data "$out/demos.hdf5" --out "$out/backbone" --steps 20 --batch 16 --hidden 16 --chunk 4 > /dev/null 2>&1
+source "$(dirname "$0")/toy_backbone.sh"
+toy_backbone "$out/backbone"
 
 small=(--task stack_three_d0 --backbone "$out/backbone" --n_source 2 --n 2 --steps 10 --batch 16 --mine 2
        --reset_demos 2 --synthetic 2 --trials 1 --skill_trials 1)
