@@ -179,9 +179,12 @@ struct Pipeline {
                        P("model"), "--adapter", Adapter(*s), "--n", std::to_string(skill_trials), "--workers", w});
         return v;
       }
-      default:
-        return {{"eval", "--models", P("model"), "--tasks", task, "--methods", "retry,oracle", "--trials",
+      default: {
+        // The oracle needs the task's reset adapters; a task that has skills but got none measures retry alone.
+        const bool oracle = skills.empty() || !SkillsWithAssets().empty();
+        return {{"eval", "--models", P("model"), "--tasks", task, "--methods", oracle ? "retry,oracle" : "retry", "--trials",
                  std::to_string(trials), "--concurrency", std::to_string(std::max(1, workers)), "--out", P("eval")}};
+      }
     }
   }
 
