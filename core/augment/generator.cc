@@ -277,10 +277,11 @@ absl::StatusOr<AttemptResult> Generator::Attempt(uint64_t seed, int64_t index) {
     const Pose& X_W_obj_src = d.subtask_object_pose_W[i][s];
     std::vector<Pose> targets =
         TransformSegment(src, X_W_obj_src, NearestSymmetricFrame(X_W_obj_now, X_W_obj_src, st.yaw_symmetry_rad));
-    const std::vector<Pose> uncorrected = targets;
-    const bool track = o.held_object_tracking && i > 0 && env.IsGrasping(spec.subtasks[i - 1].object);
-    if ((o.held_object_correction || o.held_object_tracking) && i > 0 && env.IsGrasping(spec.subtasks[i - 1].object)) {
-      const std::string& held = spec.subtasks[i - 1].object;
+    // The previous subtask's object, when it is in the hand at this junction (else empty).
+    const std::string held = i > 0 && env.IsGrasping(spec.subtasks[i - 1].object) ? spec.subtasks[i - 1].object : "";
+    const bool track = o.held_object_tracking && !held.empty();
+    const std::vector<Pose> uncorrected = track ? targets : std::vector<Pose>();
+    if ((o.held_object_correction || o.held_object_tracking) && !held.empty()) {
       const Pose correction = HeldObjectCorrection(d.eef_pose_W[s], d.subtask_object_pose_W[i - 1][s],
                                                    env.EefPose_W(), env.ObjectPose_W(held));
       for (Pose& X : targets) X = Compose(X, correction);
@@ -313,8 +314,7 @@ absl::StatusOr<AttemptResult> Generator::Attempt(uint64_t seed, int64_t index) {
     // The re-targeted segment with the source's gripper commands.
     for (int t = s; t < e; ++t) {
       last_gripper = d.gripper_action[t];
-      if (track && t > s && env.IsGrasping(spec.subtasks[i - 1].object)) {
-        const std::string& held = spec.subtasks[i - 1].object;
+      if (track && t > s && env.IsGrasping(held)) {
         targets[t - s] = Compose(uncorrected[t - s], HeldObjectCorrection(d.eef_pose_W[t], d.subtask_object_pose_W[i - 1][t],
                                                                           env.EefPose_W(), env.ObjectPose_W(held)));
       }
