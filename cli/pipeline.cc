@@ -96,6 +96,7 @@ struct Pipeline {
   sim::TaskSpec spec;
   std::vector<const sim::ResetSkill*> skills;  // the task's reset skills, filtered by --skills
   int n_source = 10, n_aug = 500, steps = 6000, batch = 256, mine = 200, reset_demos = 20;
+  int synthetic = 30;  // synthetic failures for a skill mining gave no asset (0: none)
   int trials = 50, skill_trials = 50, workers = 1;
   std::string lr = "1e-3", perturb_prob = "1", lr_schedule = "cosine";
   int from = 0;
@@ -165,8 +166,8 @@ struct Pipeline {
           for (const std::string& a : {std::string("--reset_object"), s->object, std::string("--instruction"),
                                        s->instruction, std::string("--no_resume")})
             c.push_back(a);
-          // Optional: train and decode the skill with its own action statistics (measured no
-          // better on stack_three_d0/cubeC, docs/results.md).
+          // Optional: train and decode the skill with its own action statistics (no better on
+          // stack_three_d0/cubeC, better on the coffee lid; docs/policy.md).
           if (own_action_norm) c.push_back("--own_action_norm");
           v.push_back(c);
         }
@@ -200,31 +201,30 @@ struct Pipeline {
 
   // The assets stage: mined failures first; a skill that mining gave no asset for gets synthetic
   // failures (fault-injected expert rollouts), said so in the log and the summary.
-  int RunAssets(json* rec) {
-    int rc = RunSubcommand(Commands(4)[0], P("logs/assets.txt"));
-    (*rec)["commands"].push_back(absl::StrJoin(Commands(4)[0], " "));
+  int RunAssets(const std::vector<std::string>& from_mined, const std::string& log, json* rec) {
+    (*rec)["commands"].push_back(absl::StrJoin(from_mined, " "));
+    const int rc = RunSubcommand(from_mined, log);
     if (rc != 0 && rc != 3) return rc;
-    json mined = json::object(), synthetic = json::object();
+    json mined_n = json::object(), synthetic_n = json::object();
     for (const auto* s : skills) {
       auto a = sim::ReadFailureAssetDir(P("reset/assets"), task, s->object);
       const size_t n = a.ok() ? a->size() : 0;
-      mined[s->object] = n;
-      if (n > 0 || synthetic_ <= 0) continue;
+      mined_n[s->object] = n;
+      if (n > 0 || synthetic <= 0) continue;
       std::printf("pipeline: mining gave no failure asset for skill %s; using %d synthetic failures (fault-injected "
-                  "expert rollouts)\n", s->object.c_str(), synthetic_);
-      const std::vector<std::string> c = {"reset-assets", "--task", task, "--synthetic", std::to_string(synthetic_),
+                  "expert rollouts)\n", s->object.c_str(), synthetic);
+      const std::vector<std::string> c = {"reset-assets", "--task", task, "--synthetic", std::to_string(synthetic),
                                           "--skill", s->object, "--out", P("reset")};
       (*rec)["commands"].push_back(absl::StrJoin(c, " "));
-      const int r = RunSubcommand(c, P("logs/assets.txt"));
+      const int r = RunSubcommand(c, log);
       if (r != 0 && r != 3) return r;
       auto b = sim::ReadFailureAssetDir(P("reset/assets"), task, s->object);
-      synthetic[s->object] = b.ok() ? b->size() : 0;
+      synthetic_n[s->object] = b.ok() ? b->size() : 0;
     }
-    (*rec)["mined_assets"] = mined;
-    (*rec)["synthetic_assets"] = synthetic;
+    (*rec)["mined_assets"] = mined_n;
+    (*rec)["synthetic_assets"] = synthetic_n;
     return SkillsWithAssets().empty() ? 3 : 0;
   }
-  int synthetic_ = 30;
 
   int Run() {
     t0 = NowS();
@@ -259,7 +259,7 @@ struct Pipeline {
         done_weight += kStageWeight[i];
         continue;
       }
-      const auto commands = i == 4 ? std::vector<std::vector<std::string>>{Commands(4)[0]} : Commands(i);
+      const auto commands = Commands(i);
       if (commands.empty()) {
         Header(i, "nothing to do (no reset skill with failure assets)");
         done_weight += kStageWeight[i];
@@ -270,8 +270,8 @@ struct Pipeline {
       json rec = {{"stage", kStages[i]}, {"commands", json::array()}};
       int rc = 0;
       const std::string log = P(absl::StrCat("logs/", kStages[i], ".txt"));
-      if (i == 4) {
-        rc = RunAssets(&rec);
+      if (i == 4) {  // the assets stage: one command, then synthetic failures where mining found none
+        rc = RunAssets(commands[0], log, &rec);
       } else {
         for (const auto& c : commands) {
           rec["commands"].push_back(absl::StrJoin(c, " "));
@@ -334,7 +334,7 @@ int RunPipeline(const std::vector<std::string>& argv) {
   };
   for (IntOpt io : {IntOpt{"n_source", &p.n_source, 1}, IntOpt{"n", &p.n_aug, 1}, IntOpt{"steps", &p.steps, 1},
                     IntOpt{"batch", &p.batch, 1}, IntOpt{"mine", &p.mine, 1}, IntOpt{"reset_demos", &p.reset_demos, 1},
-                    IntOpt{"synthetic", &p.synthetic_, 0}, IntOpt{"trials", &p.trials, 1},
+                    IntOpt{"synthetic", &p.synthetic, 0}, IntOpt{"trials", &p.trials, 1},
                     IntOpt{"skill_trials", &p.skill_trials, 1}, IntOpt{"workers", &p.workers, 1}}) {
     auto v = args->GetInt(io.key, *io.out);
     if (!v.ok()) return Fail(v.status());
