@@ -7,13 +7,14 @@
 #include "core/common/stats.h"
 #include "core/policy/policy.h"
 #include "core/policy/runner.h"
+#include "core/reset/mining.h"
 #include "core/sim/task_spec.h"
 
 namespace flare::cli {
 namespace {
 
 int RunRollout(const std::vector<std::string>& argv) {
-  auto args = ParseArgs(argv, {"task", "model", "adapter", "n", "video", "video_count", "seed", "exec", "workers", "threads", "trace", "ensemble", "reset_skill", "assets", "trace_count"}, {});
+  auto args = ParseArgs(argv, {"task", "model", "adapter", "n", "video", "video_count", "seed", "exec", "workers", "threads", "trace", "ensemble", "reset_skill", "assets", "trace_count", "from_failures"}, {"home_arm"});
   auto fail = [](const absl::Status& s) {
     std::fprintf(stderr, "flare rollout: %s\n", s.ToString().c_str());
     return 1;
@@ -33,6 +34,26 @@ int RunRollout(const std::vector<std::string>& argv) {
   if (!spec.ok()) return fail(spec.status());
   if (args->Has("reset_skill") != args->Has("assets")) {
     return fail(absl::InvalidArgumentError("--reset_skill S and --assets DIR go together"));
+  }
+  if (args->Has("home_arm") && !args->Has("from_failures")) {
+    return fail(absl::InvalidArgumentError("--home_arm needs --from_failures DIR"));
+  }
+  std::vector<std::vector<double>> start_states;
+  if (args->Has("from_failures")) {
+    // Start each episode from a mined failure's exact state (of the skill, with --reset_skill):
+    // the states the skill meets in the closed loop, arm included unless --home_arm.
+    auto mined = reset::ReadMinedFailures(args->Get("from_failures") + "/failures.jsonl", *spec);
+    if (!mined.ok()) return fail(mined.status());
+    auto states = reset::FailureStates(*mined, args->Get("reset_skill", ""));
+    if (!states.ok()) return fail(states.status());
+    if (states->empty()) {
+      return fail(absl::NotFoundError(absl::StrCat("no reset failures", args->Has("reset_skill") ? " of " : "",
+                                                   args->Get("reset_skill", ""), " in ", args->Get("from_failures"),
+                                                   "/failures.jsonl")));
+    }
+    start_states = *std::move(states);
+    std::printf("starting from %zu mined failure states%s\n", start_states.size(),
+                args->Has("home_arm") ? ", the arm moved home" : "");
   }
   if (args->Has("reset_skill")) {
     // The skill's own randomised reset environment: failure scenes built from the mined assets,
@@ -60,6 +81,8 @@ int RunRollout(const std::vector<std::string>& argv) {
   ro.video_dir = args->Get("video");
   ro.video_count = *video_count;
   ro.trace_dir = args->Get("trace");
+  ro.start_states = std::move(start_states);
+  ro.home_arm = args->Has("home_arm");
   auto trace_count = args->GetInt("trace_count", ro.trace_count);
   if (!trace_count.ok()) return fail(trace_count.status());
   ro.trace_count = *trace_count;
@@ -83,7 +106,7 @@ int RunRollout(const std::vector<std::string>& argv) {
 }
 
 const CommandRegistrar kReg("rollout",
-                            "rollout --task T --model DIR [--adapter NAME] [--n 50] [--video DIR] [--trace DIR --trace_count N] [--exec K] [--ensemble M] [--reset_skill S --assets DIR] [--workers W]\n"
+                            "rollout --task T --model DIR [--adapter NAME] [--n 50] [--video DIR] [--trace DIR --trace_count N] [--exec K] [--ensemble M] [--reset_skill S --assets DIR] [--from_failures MINE_DIR [--home_arm]] [--workers W]\n"
                             "                                 run a policy adapter in-process on the simulator; success rate with its Wilson interval",
                             &RunRollout);
 

@@ -59,6 +59,11 @@ TEST(FailureAssetJson, RoundTripsEveryField) {
   a.objects = {{"coffee_machine", Pose{}}, {"coffee_pod", X}};
   a.joints_rad["coffee_lid_hinge"] = 0.25;
   a.source_json = R"({"episode_id":"e1"})";
+  sim::FailureAssetHand hand;
+  hand.X_GE.p = Eigen::Vector3d(-0.01, 0.06, 0.26);
+  hand.X_GE.q = Eigen::Quaterniond(0, 1, 0, 0);  // pointing down
+  hand.gripper_closed = true;
+  a.hand = hand;
   auto b = sim::ParseFailureAsset(sim::FailureAssetToJson(a), "rt");
   ASSERT_TRUE(b.ok()) << b.status();
   ASSERT_EQ(b->objects.size(), 2u);
@@ -66,7 +71,19 @@ TEST(FailureAssetJson, RoundTripsEveryField) {
   EXPECT_LT((b->objects[1].X_GO.p - X.p).norm(), 1e-12);
   EXPECT_LT(AngleBetween(b->objects[1].X_GO.q, X.q), 1e-9);
   EXPECT_DOUBLE_EQ(b->joints_rad.at("coffee_lid_hinge"), 0.25);
+  ASSERT_TRUE(b->hand.has_value());
+  EXPECT_LT((b->hand->X_GE.p - hand.X_GE.p).norm(), 1e-12);
+  EXPECT_LT(AngleBetween(b->hand->X_GE.q, hand.X_GE.q), 1e-9);
+  EXPECT_TRUE(b->hand->gripper_closed);
   EXPECT_EQ(sim::FailureAssetToJson(*b), sim::FailureAssetToJson(a));
+}
+
+TEST(FailureAssetJson, AHandWithoutItsGripperFlagIsNamed) {
+  std::string t = kPodAsset;
+  t.insert(t.rfind('}'), R"(, "hand": {"p_GE_m": [0, 0, 0.2], "q_GE_wxyz": [0, 1, 0, 0], "gripper_closed": "yes"})");
+  const absl::Status s = ParseError(t);
+  EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(s.message(), HasSubstr("field 'hand.gripper_closed': must be true or false"));
 }
 
 TEST(FailureAssetJson, MissingSkillIsNamed) {
@@ -256,6 +273,63 @@ TEST(Placement, ImpossibleGroupIsAFailedPrecondition) {
   EXPECT_THAT(l.status().message(), HasSubstr("no valid placement of the coffee_pod failure asset"));
 }
 
+// ---- stage 4: where the hand starts --------------------------------------------------------------
+
+// The toppled-pod asset with a hand 15 cm above the pod, pointing down, fingers closed.
+sim::FailureAsset PodAssetWithHand() {
+  auto pod = sim::ParseFailureAsset(kPodAsset, "pod");
+  EXPECT_TRUE(pod.ok());
+  sim::FailureAssetHand hand;
+  hand.X_GE.p = Eigen::Vector3d(0.0, 0.0, 0.15);
+  hand.X_GE.q = Eigen::Quaterniond(Eigen::AngleAxisd(M_PI, Eigen::Vector3d::UnitX()));
+  hand.gripper_closed = true;
+  pod->hand = hand;
+  return *pod;
+}
+
+// The grip site in the frame of the pod's group, after Reset(seed) of the pod skill's environment
+// with the given share of hand starts.
+Pose HandInGroupAfterReset(double hand_start_prob, uint64_t seed, double* opening_m) {
+  auto spec = sim::MakeResetTaskSpec(Task("coffee_d0"), "coffee_pod", {PodAssetWithHand()});
+  EXPECT_TRUE(spec.ok()) << spec.status();
+  for (auto& skill : spec->reset_skills) skill.hand_start_prob = hand_start_prob;
+  auto env = sim::Env::Create(*spec);
+  EXPECT_TRUE(env.ok()) << env.status();
+  EXPECT_TRUE((*env)->Reset(seed).ok());
+  *opening_m = (*env)->GripperOpening_m();
+  return Compose(Inverse(sim::GroupFrame_W((*env)->ObjectPose_W("coffee_pod"))), (*env)->EefPose_W());
+}
+
+TEST(ResetScene, StartsWithTheHandWhereTheFailureLeftIt) {
+  double opening_m = 0;
+  const Pose X_GE = HandInGroupAfterReset(1.0, 3, &opening_m);
+  EXPECT_LT((X_GE.p - PodAssetWithHand().hand->X_GE.p).norm(), 0.02) << X_GE.p.transpose();
+  EXPECT_LT(AngleBetween(X_GE.q, PodAssetWithHand().hand->X_GE.q), 0.1);
+  EXPECT_LT(opening_m, 0.01);  // closed, as recorded
+}
+
+TEST(ResetScene, StartsFromHomeWhenTheShareIsZero) {
+  double opening_m = 0;
+  const Pose X_GE = HandInGroupAfterReset(0.0, 3, &opening_m);
+  EXPECT_GT((X_GE.p - PodAssetWithHand().hand->X_GE.p).norm(), 0.1) << X_GE.p.transpose();
+  EXPECT_GT(opening_m, 0.07);  // open, as at home
+}
+
+TEST(HomeArm, MovesOnlyTheArm) {
+  auto env = ToppledPodScene(4);
+  ASSERT_TRUE(env->Step({0.5, 0.3, -0.5, 0, 0, 0, 1}).ok());
+  for (int t = 0; t < 20; ++t) ASSERT_TRUE(env->Step({0.5, 0.3, -0.5, 0, 0, 0, 1}).ok());
+  const Pose X_WP = env->ObjectPose_W("coffee_pod");
+  auto home = sim::Env::Create(Task("coffee_d0"));
+  ASSERT_TRUE(home.ok());
+  ASSERT_TRUE((*home)->Reset(9).ok());
+  ASSERT_GT((env->EefPose_W().p - (*home)->EefPose_W().p).norm(), 0.05);
+  ASSERT_TRUE(env->HomeArm(9).ok());
+  EXPECT_LT((env->EefPose_W().p - (*home)->EefPose_W().p).norm(), 0.01);
+  EXPECT_GT(env->GripperOpening_m(), 0.07);
+  EXPECT_LT((env->ObjectPose_W("coffee_pod").p - X_WP.p).norm(), 0.005);
+}
+
 // ---- stage 3 from files, stage 5 ------------------------------------------------------------------
 
 // Synthetic failures -> assets for one skill, in this test's directory.
@@ -276,13 +350,33 @@ std::vector<sim::FailureAsset> SyntheticAssets(const sim::TaskSpec& spec, const 
   return *assets;
 }
 
-// The skill's condition is false on the failure scene and true after its expert, on a fixed seed.
-void ExpectExpertResets(const std::string& task, const std::string& skill, uint64_t seed) {
+TEST(Extraction, FromFilesRecordsTheHandOfEveryFailure) {
+  const std::string dir = TestDir();
+  auto assets = SyntheticAssets(Task("stack_three_d0"), "cubeC", 2, dir);
+  ASSERT_FALSE(assets.empty());
+  auto read = reset::ReadMinedFailures(dir + "/mined/failures.jsonl", Task("stack_three_d0"));
+  ASSERT_TRUE(read.ok());
+  auto states = reset::FailureStates(*read, "cubeC");
+  ASSERT_TRUE(states.ok()) << states.status();
+  ASSERT_EQ(states->size(), read->size());
+  for (const auto& a : assets) {
+    ASSERT_TRUE(a.hand.has_value()) << a.source_json;
+    // The hand lies within the arm's workspace around the group, not at G's origin.
+    EXPECT_GT(a.hand->X_GE.p.z(), 0.0);
+    EXPECT_LT(a.hand->X_GE.p.norm(), 1.0);
+  }
+}
+
+// The skill's condition is false on the failure scene and true after its expert, on a fixed seed,
+// the hand starting at home (hand_start_prob 0) or where the failure left it (1).
+void ExpectExpertResets(const std::string& task, const std::string& skill, uint64_t seed,
+                        double hand_start_prob = 0.0) {
   const sim::TaskSpec spec = Task(task);
   auto assets = SyntheticAssets(spec, skill, 4, TestDir());
   ASSERT_FALSE(assets.empty());
   auto reset_spec = sim::MakeResetTaskSpec(spec, skill, assets);
   ASSERT_TRUE(reset_spec.ok()) << reset_spec.status();
+  for (auto& s : reset_spec->reset_skills) s.hand_start_prob = hand_start_prob;
   auto env = sim::Env::Create(*reset_spec);
   ASSERT_TRUE(env.ok()) << env.status();
   ASSERT_TRUE((*env)->Reset(seed).ok());
@@ -300,6 +394,7 @@ TEST(ResetExpert, CoffeePodStandsThePodUp) { ExpectExpertResets("coffee_d0", "co
 TEST(ResetExpert, CubeCIsSetFlat) { ExpectExpertResets("stack_three_d0", "cubeC", 0); }
 TEST(ResetExpert, CoffeeLidIsOpened) { ExpectExpertResets("coffee_d0", "coffee_machine_lid", 0); }
 TEST(ResetExpert, TripodIsStoodUp) { ExpectExpertResets("threading_d0", "tripod", 0); }
+TEST(ResetExpert, CoffeeLidIsOpenedFromTheFailuresHand) { ExpectExpertResets("coffee_d0", "coffee_machine_lid", 0, 1.0); }
 
 TEST(MinedFailures, MalformedLineNamesLineAndField) {
   const std::string dir = TestDir();

@@ -77,6 +77,24 @@ TEST(TaskSpecTest, ReadsAndChecksASubtaskObjectsYawSymmetry) {
   EXPECT_THAT(bad.status().message(), HasSubstr("subtasks[0].yaw_symmetry_rad"));
 }
 
+TEST(TaskSpecTest, ReadsAndChecksAResetSkillsHandStartShare) {
+  std::string text = R"({
+  "id": "t", "kind": "stack", "instruction": "stack",
+  "placement": [{"object": "cubeA", "x_m": [-0.1, 0.1], "y_m": 0.0, "yaw_rad": [0, 1]}],
+  "subtasks": [{"object": "cubeA", "term_signal": "grasp"}, {"object": "cubeB"}],
+  "reset_skills": [{"object": "cubeA", "instruction": "reset", "ood_predicates": []},
+                   {"object": "cubeB", "instruction": "reset", "ood_predicates": [], "hand_start_prob": 0.25}]
+})";
+  auto spec = ParseTaskSpec(text, "t.json");
+  ASSERT_TRUE(spec.ok()) << spec.status();
+  EXPECT_DOUBLE_EQ(spec->reset_skills[0].hand_start_prob, 0.5);
+  EXPECT_DOUBLE_EQ(spec->reset_skills[1].hand_start_prob, 0.25);
+  text.replace(text.find("0.25"), 4, "1.5");
+  auto bad = ParseTaskSpec(text, "t.json");
+  EXPECT_EQ(bad.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(bad.status().message(), HasSubstr("reset_skills[cubeB].hand_start_prob': must be in [0, 1]"));
+}
+
 TEST(TaskSpecTest, UnknownTaskIsNotFoundAndListsKnownIds) {
   auto spec = LoadTaskSpec(DefaultTaskConfigDir(), "no_such_task");
   EXPECT_EQ(spec.status().code(), absl::StatusCode::kNotFound);

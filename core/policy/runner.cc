@@ -110,6 +110,8 @@ absl::StatusOr<RolloutReport> RunRollouts(Policy* policy, const sim::TaskSpec& s
       if (i >= o.n) return;
       const uint64_t seed = o.seed0 + i;
       absl::Status st = (*env)->Reset(seed);
+      if (st.ok() && !o.start_states.empty()) st = (*env)->SetFlatState(o.start_states[i % o.start_states.size()]);
+      if (st.ok() && !o.start_states.empty() && o.home_arm) st = (*env)->HomeArm(seed);
       PolicyRunner runner(policy, o.adapter_id, instruction, o.exec_steps);
       runner.SetTemporalEnsemble(o.ensemble_m);
       std::unique_ptr<data::VideoWriter> video;

@@ -62,6 +62,11 @@ struct RolloutOptions {
   // row per control step with the low_dim observation and the action taken (for diagnosis).
   std::string trace_dir;
   int trace_count = 3;
+  // When non-empty, episode i starts from start_states[i % size] ([time, qpos, qvel], restored
+  // after Reset(seed0 + i)) instead of the seed's scene; with home_arm the arm is then moved to
+  // its home pose (Env::HomeArm), the objects kept.
+  std::vector<std::vector<double>> start_states;
+  bool home_arm = false;
   std::function<void(int done, int successes)> on_episode;
 };
 

@@ -172,6 +172,26 @@ std::vector<std::string> ErrorGroupBodies(const sim::TaskSpec& spec, const std::
   return group;
 }
 
+absl::StatusOr<std::vector<std::vector<double>>> FailureStates(const std::vector<MinedFailure>& failures,
+                                                               const std::string& skill) {
+  std::map<std::string, std::unique_ptr<data::DatasetReader>> readers;
+  std::vector<std::vector<double>> states;
+  for (const MinedFailure& f : failures) {
+    const arbiter::FailureAnalysis& a = f.analysis;
+    if (a.recovery_strategy != arbiter::RecoveryStrategy::kReset) continue;
+    if (!skill.empty() && a.reset_object != skill) continue;
+    auto& reader = readers[f.dataset_path];
+    if (!reader) {
+      ASSIGN_OR_RETURN(reader, data::DatasetReader::Open(f.dataset_path));
+    }
+    ASSIGN_OR_RETURN(data::EpisodeRecord rec, reader->ReadDemo(f.demo));
+    if (rec.states.empty()) return absl::InvalidArgumentError(absl::StrCat(f.dataset_path, " ", f.demo, " has no states"));
+    const int last = static_cast<int>(rec.states.size()) - 1;
+    states.push_back(rec.states[std::clamp(a.failure_timestep < 0 ? last : a.failure_timestep, 0, last)]);
+  }
+  return states;
+}
+
 absl::StatusOr<ExtractSummary> ExtractAssets(const sim::TaskSpec& spec, const std::vector<MinedFailure>& failures,
                                              const std::string& out_dir, const std::string& skill_filter) {
   std::error_code ec;
@@ -205,6 +225,9 @@ absl::StatusOr<ExtractSummary> ExtractAssets(const sim::TaskSpec& spec, const st
     if (auto s = env->SetFlatState(rec.states[t]); !s.ok()) {
       return absl::InvalidArgumentError(absl::StrCat(f.dataset_path, " ", f.demo, " step ", t, ": ", s.message()));
     }
+    // Where the failure left the hand (kept in the asset, relative to the group once at rest).
+    const Pose X_WE_failure = env->EefPose_W();
+    const bool gripper_closed = env->GripperOpening_m() < 0.07;  // not fully open (0.08 m)
     // Settle: hold the arm, open the hand, step until no object moves (0.5 mm, 0.3 deg per step).
     int settle_steps = 0;
     for (; settle_steps < kMaxSettleSteps; ++settle_steps) {
@@ -240,6 +263,8 @@ absl::StatusOr<ExtractSummary> ExtractAssets(const sim::TaskSpec& spec, const st
       ++sum.skipped[absl::StrCat("not resting: ", asset.status().message().substr(0, 40))];
       continue;
     }
+    asset->hand = sim::FailureAssetHand{
+        Compose(Inverse(sim::GroupFrame_W(env->ObjectPose_W(asset->anchor))), X_WE_failure), gripper_closed};
     const std::string file = (fs::path(out_dir) / absl::StrCat(spec.id, "_", a.reset_object, "_", f.episode_id, ".json")).string();
     RETURN_IF_ERROR(arbiter::WriteFileAtomically(file, sim::FailureAssetToJson(*asset) + "\n"));
     ++sum.assets_per_skill[a.reset_object];

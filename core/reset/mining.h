@@ -47,6 +47,13 @@ absl::Status WriteMinedFailures(const std::string& path, const std::vector<Mined
 std::vector<std::string> ErrorGroupBodies(const sim::TaskSpec& spec, const std::string& skill,
                                           const std::vector<std::string>& analysis_group, const sim::Env& env);
 
+// The simulator states ([time, qpos, qvel]) at failure_timestep (the last step when it is -1) of
+// every reset failure of `skill` in `failures` (every reset failure when `skill` is empty), in
+// file order: for running a skill from the exact states it was mined for. NOT_FOUND / INVALID_ARGUMENT
+// from the datasets, as ExtractAssets.
+absl::StatusOr<std::vector<std::vector<double>>> FailureStates(const std::vector<MinedFailure>& failures,
+                                                               const std::string& skill);
+
 inline constexpr int kMaxSettleSteps = 60;
 
 struct ExtractSummary {

@@ -154,17 +154,44 @@ struct Env::Impl : public SceneQuery {
   // (clamped to the joint ranges) and the fingers fully open. Returns the seed's generator, with the
   // arm's draws taken, for the rest of the scene.
   std::mt19937_64 ResetArmForSeed(uint64_t seed) {
+    mj_resetData(m.get(), d.get());
+    return SetArmHome(seed);
+  }
+  // The arm's home joints with the seed's noise, fingers open; the rest of the state untouched.
+  std::mt19937_64 SetArmHome(uint64_t seed) {
     std::mt19937_64 rng(seed * 0x9E3779B97F4A7C15ULL + 12345);
     std::normal_distribution<double> noise(0.0, 0.02);
     mjModel* mm = m.get();
     mjData* dd = d.get();
-    mj_resetData(mm, dd);
     for (int i = 0; i < 7; ++i) {
       const int j = mm->dof_jntid[arm_dofs[i]];
       dd->qpos[arm_qpos[i]] = std::clamp(kPandaQ0_rad[i] + noise(rng), mm->jnt_range[2 * j], mm->jnt_range[2 * j + 1]);
     }
     for (int k = 0; k < 2; ++k) dd->qpos[finger_qpos[k]] = kFingerMaxOpening_m;
     return rng;
+  }
+
+  // Drives the grip site to X_WE_target under the OSC, through the point 8 cm above it, at most
+  // 1 cm and 3 degrees per control step (150 steps per leg at most), the gripper commanded closed
+  // or open; then holds still for 0.5 s.
+  void DriveHandTo(const Pose& X_WE_target, bool gripper_closed) {
+    SetGripperCommand(gripper_closed ? 1.0 : -1.0);
+    Pose above = X_WE_target;
+    above.p.z() += 0.08;
+    Pose goal = osc->SitePose_W(d.get());
+    for (const Pose& waypoint : {above, X_WE_target}) {
+      for (int k = 0; k < 150; ++k) {
+        Eigen::Vector3d dp = waypoint.p - goal.p;
+        if (dp.norm() > 0.01) dp *= 0.01 / dp.norm();
+        goal.p += dp;
+        const double angle = AngleBetween(goal.q, waypoint.q);
+        goal.q = SlerpShortest(goal.q, waypoint.q, angle > 0.05 ? 0.05 / angle : 1.0);
+        osc->SetGoal(goal);
+        PhysicsSteps(25);
+        if (dp.norm() < 1e-9 && angle < 1e-9) break;
+      }
+    }
+    PhysicsSteps(250);
   }
 
   void SetGripperCommand(double g) {
@@ -312,7 +339,26 @@ absl::Status Env::Reset(uint64_t seed) {
       bool failing = skill == nullptr || skill->ood_predicates.empty();
       for (const auto& p : skill ? skill->ood_predicates : std::vector<std::string>{})
         failing = failing || (preds.count(p) && preds.at(p));
-      if (failing && !ResetSkillSuccess()) return absl::OkStatus();
+      if (!failing || ResetSkillSuccess()) continue;
+      if (!asset.hand || skill == nullptr ||
+          std::uniform_real_distribution<double>(0.0, 1.0)(rng) >= skill->hand_start_prob) {
+        return absl::OkStatus();
+      }
+      // Start with the hand where the failure left it, relative to the group, as in the loop;
+      // a scene the hand disturbed out of failing is drawn again.
+      try {
+        s.DriveHandTo(Compose(GroupFrame_W(s.ObjectPose_W(asset.anchor)), asset.hand->X_GE),
+                      asset.hand->gripper_closed);
+      } catch (const std::exception& e) {
+        return absl::InternalError(e.what());
+      }
+      s.d->time = 0;
+      for (const auto& o : s.built.objects) s.initial_pose[o.name] = s.ObjectPose_W(o.name);
+      const auto preds_after = OodPredicates();
+      bool still_failing = skill->ood_predicates.empty();
+      for (const auto& p : skill->ood_predicates)
+        still_failing = still_failing || (preds_after.count(p) && preds_after.at(p));
+      if (still_failing && !ResetSkillSuccess()) return absl::OkStatus();
     }
     return absl::FailedPreconditionError(absl::StrCat("the failure assets of ", s.spec.reset_skill, " (task ", s.spec.id,
                                                       ") settle into scenes that are no failure of the skill (20 draws)"));
@@ -559,6 +605,28 @@ absl::Status Env::SetFlatState(const std::vector<double>& flat) {
   std::copy(flat.begin() + 1 + m->nq, flat.end(), d->qvel);
   std::fill(d->qacc_warmstart, d->qacc_warmstart + m->nv, 0.0);
   mj_forward(m, d);
+  return absl::OkStatus();
+}
+
+absl::Status Env::HomeArm(uint64_t seed) {
+  Impl& s = *impl_;
+  mjModel* m = s.m.get();
+  mjData* d = s.d.get();
+  s.SetArmHome(seed);
+  for (int i = 0; i < 7; ++i) d->qvel[s.arm_dofs[i]] = 0;
+  for (int j = 0; j < m->njnt; ++j) {
+    if (m->jnt_qposadr[j] == s.finger_qpos[0] || m->jnt_qposadr[j] == s.finger_qpos[1]) d->qvel[m->jnt_dofadr[j]] = 0;
+  }
+  std::fill(d->qacc_warmstart, d->qacc_warmstart + m->nv, 0.0);
+  mj_forward(m, d);
+  s.osc->SetGoal(s.osc->SitePose_W(d));
+  s.drop_steps_remaining = 0;
+  s.SetGripperCommand(-1.0);
+  try {
+    s.PhysicsSteps(100);
+  } catch (const std::exception& e) {
+    return absl::InternalError(e.what());
+  }
   return absl::OkStatus();
 }
 

@@ -43,7 +43,10 @@ class Env {
   // Samples a new initial scene for `seed` (joint noise, object placements) and settles it. On a
   // reset skill's environment (TaskSpec::reset_skill) the scene is a failure scene: one of the
   // spec's failure assets placed at a random valid pose (FAILED_PRECONDITION without assets);
-  // a scene that already meets the skill's success condition once settled is drawn again.
+  // a scene that already meets the skill's success condition once settled is drawn again. When
+  // the asset records the failure's hand, a share of the scenes (ResetSkill::hand_start_prob)
+  // then drive the hand there, relative to the group; one the hand disturbs out of failing is
+  // drawn again.
   absl::Status Reset(uint64_t seed);
   // Starts from `layout` (joint noise from `seed`) and settles it as Reset does. INVALID_ARGUMENT
   // for a layout that misses an object, names an unknown object or joint, or is not finite.
@@ -63,6 +66,10 @@ class Env {
   std::vector<double> GetFlatState() const;
   // Sets [time, qpos, qvel] (the rest is zeroed) and recomputes derived quantities.
   absl::Status SetFlatState(const std::vector<double>& flat_state);
+  // Moves the arm to its home pose (the joint noise of Reset(seed)), fingers open and at rest,
+  // then lets the scene settle for 0.2 s; the objects keep their state. For starting a skill from
+  // a restored failure state without the arm pose that state came with.
+  absl::Status HomeArm(uint64_t seed);
 
   absl::Status InjectFault(const Fault& fault);
 

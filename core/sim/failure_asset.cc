@@ -64,6 +64,12 @@ std::string FailureAssetToJson(const FailureAsset& a) {
   }
   json j = {{"flare_failure_asset", 1}, {"task_id", a.task_id}, {"skill", a.skill},
             {"anchor", a.anchor},       {"objects", objects},     {"joints", a.joints_rad}};
+  if (a.hand) {
+    const Eigen::Quaterniond q = a.hand->X_GE.q.normalized();
+    j["hand"] = {{"p_GE_m", {a.hand->X_GE.p.x(), a.hand->X_GE.p.y(), a.hand->X_GE.p.z()}},
+                 {"q_GE_wxyz", {q.w(), q.x(), q.y(), q.z()}},
+                 {"gripper_closed", a.hand->gripper_closed}};
+  }
   json src = json::parse(a.source_json, nullptr, false);
   j["source"] = src.is_discarded() ? json::object() : src;
   return j.dump(1);
@@ -123,6 +129,28 @@ absl::StatusOr<FailureAsset> ParseFailureAsset(const std::string& text, const st
       }
       a.joints_rad[name] = v.get<double>();
     }
+  }
+  if (j.contains("hand")) {
+    const json& h = j["hand"];
+    if (!h.is_object()) return FieldError(source, "hand", "must be an object");
+    double p[3], q[4];
+    if (auto s = ReadNumbers(h, "p_GE_m", 3, "hand.p_GE_m", source, p); !s.ok()) return s;
+    if (auto s = ReadNumbers(h, "q_GE_wxyz", 4, "hand.q_GE_wxyz", source, q); !s.ok()) return s;
+    const double norm = std::sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+    if (std::abs(norm - 1.0) > 1e-3) {
+      return FieldError(source, "hand.q_GE_wxyz", absl::StrCat("must be a unit quaternion (norm ", norm, ")"));
+    }
+    if (Eigen::Vector3d(p[0], p[1], p[2]).norm() > 1.0) {
+      return FieldError(source, "hand.p_GE_m", "lies more than 1 m from the group frame");
+    }
+    if (!h.contains("gripper_closed") || !h["gripper_closed"].is_boolean()) {
+      return FieldError(source, "hand.gripper_closed", "must be true or false");
+    }
+    FailureAssetHand hand;
+    hand.X_GE.p = Eigen::Vector3d(p[0], p[1], p[2]);
+    hand.X_GE.q = QuatFromWxyz(q).normalized();
+    hand.gripper_closed = h["gripper_closed"].get<bool>();
+    a.hand = hand;
   }
   if (j.contains("source")) {
     if (!j["source"].is_object()) return FieldError(source, "source", "must be an object");

@@ -11,10 +11,14 @@
 //   {"flare_failure_asset": 1, "task_id": "coffee_d0", "skill": "coffee_pod", "anchor": "coffee_pod",
 //    "objects": [{"name": "coffee_pod", "p_GO_m": [x, y, z], "q_GO_wxyz": [w, x, y, z]}, ...],
 //    "joints": {"coffee_lid_hinge": 0.3},            (optional: internal joints of group members)
+//    "hand": {"p_GE_m": [x, y, z], "q_GE_wxyz": [w, x, y, z], "gripper_closed": true},
+//                                  (optional: where the failure left the hand, in G; reset scenes
+//                                   may start with the hand there, as the closed loop does)
 //    "source": {...free-form provenance: episode, step, fault...}}
 #pragma once
 
 #include <map>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -28,12 +32,18 @@ struct FailureAssetObject {
   Pose X_GO;         // its pose in the group frame G
 };
 
+struct FailureAssetHand {
+  Pose X_GE;                    // the grip site in the group frame G
+  bool gripper_closed = false;  // the fingers closed (on nothing or on a member) at the failure
+};
+
 struct FailureAsset {
   std::string task_id;
   std::string skill;   // the reset skill's object name (TaskSpec::reset_skills[].object)
   std::string anchor;  // the member that defines G; objects[0] has this name
   std::vector<FailureAssetObject> objects;
   std::map<std::string, double> joints_rad;  // e.g. the coffee lid's hinge when the machine is a member
+  std::optional<FailureAssetHand> hand;       // absent in assets from before it was recorded
   std::string source_json = "{}";            // provenance, kept verbatim (a JSON object)
 };
 
@@ -45,7 +55,8 @@ std::string FailureAssetToJson(const FailureAsset& asset);
 // Parses and validates an asset. INVALID_ARGUMENT naming `source` and the field: not JSON, wrong
 // version, missing/empty task_id, skill or anchor, no objects, objects[0] not the anchor, a
 // duplicate member, a position that is not 3 finite numbers, a quaternion that is not 4 finite
-// numbers of norm near 1, a joint value that is not finite.
+// numbers of norm near 1, a joint value that is not finite, a hand that is not an object with a
+// position within 1 m of G, a unit quaternion and a boolean gripper_closed.
 absl::StatusOr<FailureAsset> ParseFailureAsset(const std::string& json_text, const std::string& source);
 absl::StatusOr<FailureAsset> ReadFailureAssetFile(const std::string& path);
 // All *.json assets in `dir` (sorted by name) whose task and skill match (empty matches any).

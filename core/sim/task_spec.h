@@ -48,6 +48,10 @@ struct ResetSkill {
   // relative to the anchor.
   std::vector<Subtask> subtasks;
   int horizon_steps = 300;  // control steps of one reset episode
+  // The share of the skill's reset scenes that start with the hand where the failure left it
+  // (when the asset records it; the rest start from the home pose). In the closed loop the skill
+  // takes over from that hand, not from home.
+  double hand_start_prob = 0.5;
 };
 
 struct TaskSpec {

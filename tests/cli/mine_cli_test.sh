@@ -53,8 +53,17 @@ grep -q "failure assets of stack_three_d0" "$out/assets.txt"
   --adapter base --n 1 2> /dev/null | tee "$out/reset_rollout.txt"
 grep -q "task stack_three_d0 adapter base: [01]/1 successes" "$out/reset_rollout.txt"
 
+# The same skill from the mined failures' exact states (the arm where the failure left it), and
+# with the arm moved home.
+"$flare" rollout --task stack_three_d0 --reset_skill cubeC --assets "$out/syn/assets" --from_failures "$out/syn/mined" \
+  --home_arm --model "$out/model" --adapter base --n 1 2> /dev/null | tee "$out/from_failures.txt"
+grep -Eq "starting from [1-9][0-9]* mined failure states, the arm moved home" "$out/from_failures.txt"
+grep -q "task stack_three_d0 adapter base: [01]/1 successes" "$out/from_failures.txt"
+
 # Bad input.
 set +e
+"$flare" rollout --task stack_three_d0 --model "$out/model" --home_arm --n 1 2> "$out/err5.txt"; rc5=$?
+"$flare" rollout --task stack_three_d0 --model "$out/model" --from_failures "$out/nowhere" --n 1 2> "$out/err6.txt"; rc6=$?
 "$flare" rollout --task stack_three_d0 --reset_skill cubeC --model "$out/model" --n 1 2> "$out/err4.txt"; rc4=$?
 "$flare" mine --task stack_three_d0 --model "$out/model" --n 0 --out "$out/bad" 2> "$out/err1.txt"; rc1=$?
 "$flare" mine --task stack_three_d0 --model "$out/model" --adapter nope --n 1 --out "$out/bad" 2> "$out/err2.txt"; rc2=$?
@@ -64,4 +73,6 @@ test "$rc1" -eq 2 && grep -q -- "--n, --workers and --frames_every must be at le
 test "$rc2" -eq 1 && grep -q "adapter 'nope' is not loaded" "$out/err2.txt"
 test "$rc3" -ne 0 && grep -q "telepathy" "$out/err3.txt"
 test "$rc4" -ne 0 && grep -q -- "--reset_skill S and --assets DIR go together" "$out/err4.txt"
+test "$rc5" -ne 0 && grep -q -- "--home_arm needs --from_failures DIR" "$out/err5.txt"
+test "$rc6" -ne 0 && grep -q "nowhere/failures.jsonl" "$out/err6.txt"
 echo "mine cli ok"
