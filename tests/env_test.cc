@@ -10,6 +10,7 @@
 #include <limits>
 
 #include "core/sim/expert.h"
+#include "core/sim/model_builder.h"
 
 namespace flare::sim {
 namespace {
@@ -38,11 +39,30 @@ TEST(EnvTest, EveryTaskLoadsStepsAndObserves) {
     EXPECT_EQ(obs.low_dim.at("robot0_eef_pos").size(), 3u);
     EXPECT_EQ(obs.low_dim.at("robot0_eef_quat").size(), 4u);
     EXPECT_EQ(obs.low_dim.at("robot0_joint_pos").size(), 7u);
-    EXPECT_EQ(obs.low_dim.at("object").size(), 7 * env->ObjectNames().size()) << task;
+    // Every free object, and the coffee lid as one more (its front edge and orientation).
+    const size_t lids = std::string(task).rfind("coffee", 0) == 0 ? 1 : 0;
+    EXPECT_EQ(obs.low_dim.at("object").size(), 7 * (env->ObjectNames().size() + lids)) << task;
     EXPECT_FALSE(env->Success()) << task << " must not start solved";
     // Objects rest on the table after the reset settles them.
     for (const auto& name : env->ObjectNames()) EXPECT_GT(env->ObjectPose_W(name).p.z(), 0.79) << task << " " << name;
   }
+}
+
+TEST(EnvTest, TheCoffeeLidsFrontEdgeIsObservedWhereItsHingeAngleSaysItIs) {
+  auto env = MakeEnv("coffee_d0");
+  ASSERT_TRUE(env->Reset(3).ok());
+  const Observation obs = env->Observe(false);
+  const std::vector<double>& p = obs.low_dim.at("coffee_lid_pos");
+  const Pose X_WM = env->ObjectPose_W("coffee_machine");
+  const double th = env->LidAngle_rad();
+  const Eigen::Vector3d edge_W =
+      X_WM.p + X_WM.q * Eigen::Vector3d(0, kCoffeeHingePos_m[1] + 0.088 * std::cos(th), kCoffeeHingePos_m[2] + 0.088 * std::sin(th));
+  EXPECT_LT((Eigen::Vector3d(p[0], p[1], p[2]) - edge_W).norm(), 1e-3);
+  // The last object slot is the lid.
+  const std::vector<double>& all = obs.low_dim.at("object");
+  ASSERT_EQ(all.size(), 21u);
+  EXPECT_DOUBLE_EQ(all[14], p[0]);
+  EXPECT_DOUBLE_EQ(all[16], p[2]);
 }
 
 TEST(EnvTest, RejectsNanActionNamingTheComponent) {

@@ -84,6 +84,7 @@ struct Env::Impl : public SceneQuery {
   int finger_act[2] = {-1, -1};
   int pad_geom[2] = {-1, -1};
   int lid_qpos = -1;
+  int lid_joint = -1;
   std::map<std::string, int> body_of;       // object name -> body id
   std::map<std::string, int> free_qpos_of;  // object name -> qpos address of its free joint
   std::map<std::string, int> free_dof_of;
@@ -290,6 +291,7 @@ absl::StatusOr<std::unique_ptr<Env>> Env::Create(const TaskSpec& spec, const Env
   }
   const int lid = id(mjOBJ_JOINT, "coffee_lid_hinge");
   impl->lid_qpos = lid >= 0 ? mm->jnt_qposadr[lid] : -1;
+  impl->lid_joint = lid;
   for (size_t i = 0; i < spec.failure_assets.size(); ++i) {
     const FailureAsset& a = spec.failure_assets[i];
     for (const auto& o : a.objects) {
@@ -508,6 +510,19 @@ Observation Env::Observe(bool with_images) const {
     o.low_dim[obj.name + "_pos"] = {X.p.x(), X.p.y(), X.p.z()};
     o.low_dim[obj.name + "_quat"] = xyzw(X.q);
     all.insert(all.end(), {X.p.x(), X.p.y(), X.p.z(), X.q.x(), X.q.y(), X.q.z(), X.q.w()});
+  }
+  if (s.lid_qpos >= 0) {
+    // The coffee lid, seen as one more object: its front edge (the centre of the side away from
+    // the hinge, 8.8 cm out) and its orientation. Without it neither the task nor the lid's reset
+    // skill can see whether the lid is open.
+    const int lid_body = s.m->jnt_bodyid[s.lid_joint];
+    const Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>> R(d->xmat + 9 * lid_body);
+    const Eigen::Vector3d p = Eigen::Map<const Eigen::Vector3d>(d->xpos + 3 * lid_body) + R * Eigen::Vector3d(0, 0.088, 0);
+    const Eigen::Quaterniond q(d->xquat[4 * lid_body], d->xquat[4 * lid_body + 1], d->xquat[4 * lid_body + 2],
+                               d->xquat[4 * lid_body + 3]);
+    o.low_dim["coffee_lid_pos"] = {p.x(), p.y(), p.z()};
+    o.low_dim["coffee_lid_quat"] = xyzw(q);
+    all.insert(all.end(), {p.x(), p.y(), p.z(), q.x(), q.y(), q.z(), q.w()});
   }
   o.low_dim["object"] = all;
   if (with_images) {
