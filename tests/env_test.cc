@@ -39,9 +39,7 @@ TEST(EnvTest, EveryTaskLoadsStepsAndObserves) {
     EXPECT_EQ(obs.low_dim.at("robot0_eef_pos").size(), 3u);
     EXPECT_EQ(obs.low_dim.at("robot0_eef_quat").size(), 4u);
     EXPECT_EQ(obs.low_dim.at("robot0_joint_pos").size(), 7u);
-    // Every free object, and the coffee lid as one more (its front edge and orientation).
-    const size_t lids = std::string(task).rfind("coffee", 0) == 0 ? 1 : 0;
-    EXPECT_EQ(obs.low_dim.at("object").size(), 7 * (env->ObjectNames().size() + lids)) << task;
+    EXPECT_EQ(obs.low_dim.at("object").size(), 7 * env->ObjectNames().size()) << task;
     EXPECT_FALSE(env->Success()) << task << " must not start solved";
     // Objects rest on the table after the reset settles them.
     for (const auto& name : env->ObjectNames()) EXPECT_GT(env->ObjectPose_W(name).p.z(), 0.79) << task << " " << name;
@@ -58,11 +56,9 @@ TEST(EnvTest, TheCoffeeLidsFrontEdgeIsObservedWhereItsHingeAngleSaysItIs) {
   const Eigen::Vector3d edge_W =
       X_WM.p + X_WM.q * Eigen::Vector3d(0, kCoffeeHingePos_m[1] + 0.088 * std::cos(th), kCoffeeHingePos_m[2] + 0.088 * std::sin(th));
   EXPECT_LT((Eigen::Vector3d(p[0], p[1], p[2]) - edge_W).norm(), 1e-3);
-  // The last object slot is the lid.
-  const std::vector<double>& all = obs.low_dim.at("object");
-  ASSERT_EQ(all.size(), 21u);
-  EXPECT_DOUBLE_EQ(all[14], p[0]);
-  EXPECT_DOUBLE_EQ(all[16], p[2]);
+  // Under its own keys only: the policies' object slots stay the free objects.
+  EXPECT_EQ(obs.low_dim.at("object").size(), 14u);
+  EXPECT_EQ(obs.low_dim.at("coffee_lid_quat").size(), 4u);
 }
 
 TEST(EnvTest, RejectsNanActionNamingTheComponent) {

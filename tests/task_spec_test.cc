@@ -87,7 +87,7 @@ TEST(TaskSpecTest, ReadsAndChecksAResetSkillsHandStartShare) {
 })";
   auto spec = ParseTaskSpec(text, "t.json");
   ASSERT_TRUE(spec.ok()) << spec.status();
-  EXPECT_DOUBLE_EQ(spec->reset_skills[0].hand_start_prob, 0.5);
+  EXPECT_DOUBLE_EQ(spec->reset_skills[0].hand_start_prob, 0.0);
   EXPECT_DOUBLE_EQ(spec->reset_skills[1].hand_start_prob, 0.25);
   text.replace(text.find("0.25"), 4, "1.5");
   auto bad = ParseTaskSpec(text, "t.json");

@@ -512,9 +512,11 @@ Observation Env::Observe(bool with_images) const {
     all.insert(all.end(), {X.p.x(), X.p.y(), X.p.z(), X.q.x(), X.q.y(), X.q.z(), X.q.w()});
   }
   if (s.lid_qpos >= 0) {
-    // The coffee lid, seen as one more object: its front edge (the centre of the side away from
-    // the hinge, 8.8 cm out) and its orientation. Without it neither the task nor the lid's reset
-    // skill can see whether the lid is open.
+    // The coffee lid: its front edge (the centre of the side away from the hinge, 8.8 cm out) and
+    // its orientation, under their own keys. Not in "object": the shipped backbone's statistics
+    // for a third object slot are the stack cubes', and a lid there took the coffee_d0 retry
+    // adapter from 75/100 to 10/100 (docs/reset.md); a backbone trained with the lid observed
+    // would take it in.
     const int lid_body = s.m->jnt_bodyid[s.lid_joint];
     const Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>> R(d->xmat + 9 * lid_body);
     const Eigen::Vector3d p = Eigen::Map<const Eigen::Vector3d>(d->xpos + 3 * lid_body) + R * Eigen::Vector3d(0, 0.088, 0);
@@ -522,7 +524,6 @@ Observation Env::Observe(bool with_images) const {
                                d->xquat[4 * lid_body + 3]);
     o.low_dim["coffee_lid_pos"] = {p.x(), p.y(), p.z()};
     o.low_dim["coffee_lid_quat"] = xyzw(q);
-    all.insert(all.end(), {p.x(), p.y(), p.z(), q.x(), q.y(), q.z(), q.w()});
   }
   o.low_dim["object"] = all;
   if (with_images) {

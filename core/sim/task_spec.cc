@@ -154,7 +154,7 @@ absl::StatusOr<TaskSpec> ParseTaskSpec(const std::string& json_text, const std::
         if (skill.horizon_steps < 1 || skill.horizon_steps > 100000) {
           return FieldError(source, field + ".horizon_steps", "must be in [1, 100000]");
         }
-        skill.hand_start_prob = r.value("hand_start_prob", 0.5);
+        skill.hand_start_prob = r.value("hand_start_prob", 0.0);
         if (!(skill.hand_start_prob >= 0 && skill.hand_start_prob <= 1)) {
           return FieldError(source, field + ".hand_start_prob", "must be in [0, 1]");
         }

@@ -50,8 +50,9 @@ struct ResetSkill {
   int horizon_steps = 300;  // control steps of one reset episode
   // The share of the skill's reset scenes that start with the hand where the failure left it
   // (when the asset records it; the rest start from the home pose). In the closed loop the skill
-  // takes over from that hand, not from home.
-  double hand_start_prob = 0.5;
+  // takes over from that hand, not from home. Off by default: on coffee_d0's lid it did not make
+  // the learned skill better (docs/reset.md).
+  double hand_start_prob = 0.0;
 };
 
 struct TaskSpec {
