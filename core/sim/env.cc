@@ -322,6 +322,15 @@ absl::Status Env::Reset(uint64_t seed) {
                                                         " has no failure assets to build scenes from"));
     }
     std::mt19937_64 rng(seed * 0xA24BAED4963EE407ULL + 99);
+    const ResetSkill* skill = FindResetSkill(s.spec, s.spec.reset_skill);
+    // The skill's predicates hold and its condition does not.
+    auto a_failure = [&] {
+      const auto preds = OodPredicates();
+      bool failing = skill == nullptr || skill->ood_predicates.empty();
+      for (const auto& p : skill ? skill->ood_predicates : std::vector<std::string>{})
+        failing = failing || (preds.count(p) && preds.at(p));
+      return failing && !ResetSkillSuccess();
+    };
     for (int draw = 0; draw < 20; ++draw) {
       const FailureAsset& asset = s.spec.failure_assets[rng() % s.spec.failure_assets.size()];
       auto layout = SampleFailureLayout(s.spec, s.built.objects, asset, rng);
@@ -336,12 +345,7 @@ absl::Status Env::Reset(uint64_t seed) {
       }
       s.d->time = 0;
       for (const auto& o : s.built.objects) s.initial_pose[o.name] = s.ObjectPose_W(o.name);
-      const ResetSkill* skill = FindResetSkill(s.spec, s.spec.reset_skill);
-      const auto preds = OodPredicates();
-      bool failing = skill == nullptr || skill->ood_predicates.empty();
-      for (const auto& p : skill ? skill->ood_predicates : std::vector<std::string>{})
-        failing = failing || (preds.count(p) && preds.at(p));
-      if (!failing || ResetSkillSuccess()) continue;
+      if (!a_failure()) continue;
       if (!asset.hand || skill == nullptr ||
           std::uniform_real_distribution<double>(0.0, 1.0)(rng) >= skill->hand_start_prob) {
         return absl::OkStatus();
@@ -356,11 +360,7 @@ absl::Status Env::Reset(uint64_t seed) {
       }
       s.d->time = 0;
       for (const auto& o : s.built.objects) s.initial_pose[o.name] = s.ObjectPose_W(o.name);
-      const auto preds_after = OodPredicates();
-      bool still_failing = skill->ood_predicates.empty();
-      for (const auto& p : skill->ood_predicates)
-        still_failing = still_failing || (preds_after.count(p) && preds_after.at(p));
-      if (still_failing && !ResetSkillSuccess()) return absl::OkStatus();
+      if (a_failure()) return absl::OkStatus();
     }
     return absl::FailedPreconditionError(absl::StrCat("the failure assets of ", s.spec.reset_skill, " (task ", s.spec.id,
                                                       ") settle into scenes that are no failure of the skill (20 draws)"));
