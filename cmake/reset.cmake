@@ -25,4 +25,4 @@ set_tests_properties(reset_cli_test PROPERTIES TIMEOUT 900)
 
 # Developer tool: one reset expert episode, traced (see its header).
 add_executable(flare_reset_probe tests/tools/reset_probe.cc)
-target_link_libraries(flare_reset_probe PRIVATE flare_sim)
+target_link_libraries(flare_reset_probe PRIVATE flare_sim flare_reset)

@@ -1,9 +1,12 @@
 // Developer tool for tuning the reset experts: runs one skill's expert on one failure scene and
 // prints the phase, the hand and the skill object's pose every few steps.
 //   flare_reset_probe TASK SKILL ASSET_DIR SEED [EVERY]
+//   flare_reset_probe TASK SKILL ASSET_DIR SEED EVERY MINE_DIR   (the expert from every mined
+//       failure state of the skill in MINE_DIR/failures.jsonl, arm included: one line each)
 #include <cstdio>
 #include <cstdlib>
 
+#include "core/reset/mining.h"
 #include "core/sim/env.h"
 #include "core/sim/expert.h"
 #include "core/sim/task_logic.h"
@@ -24,6 +27,31 @@ int main(int argc, char** argv) {
   if (!env.ok()) return std::fprintf(stderr, "%s\n", env.status().ToString().c_str()), 1;
   const uint64_t seed = std::strtoull(argv[4], nullptr, 10);
   const int every = argc > 5 ? std::atoi(argv[5]) : 5;
+  if (argc > 6) {
+    auto mined = reset::ReadMinedFailures(std::string(argv[6]) + "/failures.jsonl", *task);
+    if (!mined.ok()) return std::fprintf(stderr, "%s\n", mined.status().ToString().c_str()), 1;
+    auto states = reset::FailureStates(*mined, argv[2]);
+    if (!states.ok()) return std::fprintf(stderr, "%s\n", states.status().ToString().c_str()), 1;
+    int successes = 0;
+    for (size_t i = 0; i < states->size(); ++i) {
+      if (auto s = (*env)->Reset(seed + i); !s.ok()) return std::fprintf(stderr, "%s\n", s.ToString().c_str()), 1;
+      if (auto s = (*env)->SetFlatState((*states)[i]); !s.ok()) return std::fprintf(stderr, "%s\n", s.ToString().c_str()), 1;
+      auto expert = sim::ScriptedExpert::Create(*spec, seed + i);
+      if (!expert.ok()) return std::fprintf(stderr, "%s\n", expert.status().ToString().c_str()), 1;
+      int t = 0;
+      bool ok = false;
+      for (; t < spec->horizon_steps && !ok; ++t) {
+        auto r = (*env)->Step((*expert)->Act(**env));
+        if (!r.ok()) return std::fprintf(stderr, "%s\n", r.status().ToString().c_str()), 1;
+        ok = r->success;
+      }
+      successes += ok;
+      std::printf("state %zu: %s after %d steps, phase %s, lid %.2f rad\n", i, ok ? "success" : "no success", t,
+                  (*expert)->PhaseName().c_str(), (*env)->LidAngle_rad());
+    }
+    std::printf("%d of %zu mined failure states reset by the expert\n", successes, states->size());
+    return 0;
+  }
   if (auto s = (*env)->Reset(seed); !s.ok()) return std::fprintf(stderr, "%s\n", s.ToString().c_str()), 1;
   auto expert = sim::ScriptedExpert::Create(*spec, seed);
   if (!expert.ok()) return std::fprintf(stderr, "%s\n", expert.status().ToString().c_str()), 1;
