@@ -514,7 +514,8 @@ Observation Env::Observe(bool with_images) const {
   if (s.lid_qpos >= 0) {
     // The coffee lid: its front edge (the centre of the side away from the hinge, 8.8 cm out) and
     // its orientation, under their own keys. Not in "object": the shipped backbone's statistics
-    // for a third object slot are the stack cubes', and a lid there took the coffee_d0 retry
+    // for a third object slot are the level stack cubes' (the tilted lid's quaternion lands at up to
+    // 37 standard deviations), and a lid there took the coffee_d0 retry
     // adapter from 75/100 to 10/100 (docs/reset.md); a backbone trained with the lid observed
     // would take it in.
     const int lid_body = s.m->jnt_bodyid[s.lid_joint];
