@@ -204,8 +204,16 @@ sim::FailureAsset MachineAndPodAsset() {
   return *a;
 }
 
+// coffee_d0 with the lid's group placed anywhere on the table (its config keeps the machine where
+// the task puts it), so that placements differ.
+sim::TaskSpec CoffeeWithRandomGroupPlacement() {
+  sim::TaskSpec spec = Task("coffee_d0");
+  for (auto& skill : spec.reset_skills) skill.group_placement = "random";
+  return spec;
+}
+
 TEST(Placement, KeepsTheGroupsRelativePosesExactly) {
-  const sim::TaskSpec spec = Task("coffee_d0");
+  const sim::TaskSpec spec = CoffeeWithRandomGroupPlacement();
   auto env = ToppledPodScene(5);
   const Pose X_MP_before = Compose(Inverse(env->ObjectPose_W("coffee_machine")), env->ObjectPose_W("coffee_pod"));
   auto asset = sim::ExtractFailureAsset(*env, "coffee_machine_lid", {"coffee_machine", "coffee_pod"});
@@ -246,8 +254,25 @@ TEST(Placement, IsValidForFiftySeeds) {
   }
 }
 
+TEST(Placement, ATaskRangeSkillKeepsItsAnchorWhereTheTaskPutsIt) {
+  const sim::TaskSpec spec = Task("coffee_d0");  // the machine: x 0, y -0.1, yaw -30 degrees
+  ASSERT_EQ(sim::FindResetSkill(spec, "coffee_machine_lid")->group_placement, "task_range");
+  const auto objects = sim::BuildModel(spec).objects;
+  const sim::FailureAsset asset = MachineAndPodAsset();
+  for (uint64_t seed = 0; seed < 10; ++seed) {
+    std::mt19937_64 rng(seed);
+    auto layout = sim::SampleFailureLayout(spec, objects, asset, rng);
+    ASSERT_TRUE(layout.ok()) << layout.status();
+    const Pose& X_WM = layout->X_WO.at("coffee_machine");
+    EXPECT_NEAR(X_WM.p.x(), 0.0, 1e-6) << seed;
+    EXPECT_NEAR(X_WM.p.y(), -0.1, 1e-6) << seed;
+    const Eigen::Vector3d x_W = X_WM.q * Eigen::Vector3d::UnitX();
+    EXPECT_NEAR(std::atan2(x_W.y(), x_W.x()), -M_PI / 6, 1e-3) << seed;
+  }
+}
+
 TEST(Placement, IsDeterministicPerSeed) {
-  const sim::TaskSpec spec = Task("coffee_d0");
+  const sim::TaskSpec spec = CoffeeWithRandomGroupPlacement();
   const auto objects = sim::BuildModel(spec).objects;
   const sim::FailureAsset asset = MachineAndPodAsset();
   auto draw = [&](uint64_t seed) {

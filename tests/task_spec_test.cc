@@ -95,6 +95,31 @@ TEST(TaskSpecTest, ReadsAndChecksAResetSkillsHandStartShare) {
   EXPECT_THAT(bad.status().message(), HasSubstr("reset_skills[cubeB].hand_start_prob': must be in [0, 1]"));
 }
 
+TEST(TaskSpecTest, ChecksAResetSkillsGroupPlacement) {
+  const std::string text = R"({
+  "id": "t", "kind": "stack", "instruction": "stack",
+  "placement": [{"object": "cubeA", "x_m": [-0.1, 0.1], "y_m": 0.0, "yaw_rad": [0, 1]}],
+  "subtasks": [{"object": "cubeA", "term_signal": "grasp"}, {"object": "cubeB"}],
+  "reset_skills": [{"object": "cubeA", "instruction": "reset", "ood_predicates": [], "group_placement": "PLACE"}]
+})";
+  auto with = [&](const std::string& v) {
+    std::string t = text;
+    t.replace(t.find("PLACE"), 5, v);
+    return ParseTaskSpec(t, "t.json");
+  };
+  ASSERT_TRUE(with("task_range").ok());
+  EXPECT_EQ(with("task_range")->reset_skills[0].group_placement, "task_range");
+  auto bad = with("anywhere");
+  EXPECT_EQ(bad.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(bad.status().message(), HasSubstr("group_placement': expected 'random' or 'task_range', got 'anywhere'"));
+  std::string no_range = text;
+  no_range.replace(no_range.find("\"object\": \"cubeA\", \"instruction\""), 17, "\"object\": \"cubeB\"");
+  no_range.replace(no_range.find("PLACE"), 5, "task_range");
+  auto unplaced = ParseTaskSpec(no_range, "t.json");
+  EXPECT_EQ(unplaced.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(unplaced.status().message(), HasSubstr("needs a placement range for the anchor 'cubeB'"));
+}
+
 TEST(TaskSpecTest, UnknownTaskIsNotFoundAndListsKnownIds) {
   auto spec = LoadTaskSpec(DefaultTaskConfigDir(), "no_such_task");
   EXPECT_EQ(spec.status().code(), absl::StatusCode::kNotFound);

@@ -50,8 +50,21 @@ absl::StatusOr<SceneLayout> SampleFailureLayout(const TaskSpec& spec, const std:
     }
     member[m.name] = true;
   }
-  std::uniform_real_distribution<double> ux(kGroupX_m[0], kGroupX_m[1]), uy(kGroupY_m[0], kGroupY_m[1]),
-      uyaw(0.0, 2 * M_PI);
+  double x_range[2] = {kGroupX_m[0], kGroupX_m[1]}, y_range[2] = {kGroupY_m[0], kGroupY_m[1]},
+         yaw_range[2] = {0.0, 2 * M_PI};
+  // A skill whose anchor stays where the task put it (the coffee machine) is re-placed within
+  // the task's own range for the anchor.
+  const ResetSkill* skill = FindResetSkill(spec, asset.skill);
+  if (skill != nullptr && skill->group_placement == "task_range") {
+    for (const auto& pr : spec.placement) {
+      if (pr.object != asset.anchor) continue;
+      x_range[0] = pr.x_min_m, x_range[1] = pr.x_max_m;
+      y_range[0] = pr.y_min_m, y_range[1] = pr.y_max_m;
+      yaw_range[0] = pr.yaw_min_rad, yaw_range[1] = pr.yaw_max_rad;
+    }
+  }
+  std::uniform_real_distribution<double> ux(x_range[0], x_range[1]), uy(y_range[0], y_range[1]),
+      uyaw(yaw_range[0], yaw_range[1]);
   std::string obstacle = "the table edge or the reach limit";
   for (int g = 0; g < kGroupTries; ++g) {
     SceneLayout layout;

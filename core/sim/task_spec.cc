@@ -158,6 +158,17 @@ absl::StatusOr<TaskSpec> ParseTaskSpec(const std::string& json_text, const std::
         if (!(skill.hand_start_prob >= 0 && skill.hand_start_prob <= 1)) {
           return FieldError(source, field + ".hand_start_prob", "must be in [0, 1]");
         }
+        skill.group_placement = r.value("group_placement", std::string("random"));
+        if (skill.group_placement != "random" && skill.group_placement != "task_range") {
+          return FieldError(source, field + ".group_placement",
+                            "expected 'random' or 'task_range', got '" + skill.group_placement + "'");
+        }
+        if (skill.group_placement == "task_range" &&
+            std::none_of(spec.placement.begin(), spec.placement.end(),
+                         [&](const PlacementRange& p) { return p.object == skill.error_group[0]; })) {
+          return FieldError(source, field + ".group_placement",
+                            "'task_range' needs a placement range for the anchor '" + skill.error_group[0] + "'");
+        }
         spec.reset_skills.push_back(skill);
       }
     }

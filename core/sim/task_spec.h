@@ -53,6 +53,10 @@ struct ResetSkill {
   // takes over from that hand, not from home. Off by default: on coffee_d0's lid it did not make
   // the learned skill better (docs/reset.md).
   double hand_start_prob = 0.0;
+  // Where stage 4 puts the error group: "random" (anywhere valid on the table, any yaw) or
+  // "task_range" (the anchor within the task's own placement range for it: for a group anchored
+  // by an object the robot does not move, such as the coffee machine).
+  std::string group_placement = "random";
 };
 
 struct TaskSpec {
