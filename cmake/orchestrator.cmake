@@ -35,3 +35,7 @@ add_test(NAME orchestrator_e2e_py_test
   COMMAND /usr/bin/python3 -m pytest -q ${CMAKE_SOURCE_DIR}/tests/python/test_orchestrator_e2e.py
   WORKING_DIRECTORY ${CMAKE_BINARY_DIR})
 set_tests_properties(orchestrator_e2e_py_test PROPERTIES ENVIRONMENT "FLARE_BIN=${CMAKE_BINARY_DIR}/bin" TIMEOUT 900)
+
+# Developer tool: one closed-loop episode in-process, traced (see its header).
+add_executable(flare_loop_probe tests/tools/loop_probe.cc)
+target_link_libraries(flare_loop_probe PRIVATE flare_orchestrator_local)

@@ -1,0 +1,82 @@
+// Developer tool: one closed-loop episode in-process (oracle monitor), printing every few steps
+// the mode, the adapter, the coffee lid's angle and the hand's position relative to the machine.
+//   flare_loop_probe TASK MODEL_DIR SEED [HORIZON] [EVERY]
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+
+#include "core/arbiter/arbiter.h"
+#include "core/orchestrator/episode.h"
+#include "core/orchestrator/inprocess.h"
+#include "core/orchestrator/local_links.h"
+#include "core/policy/policy.h"
+#include "core/policy/runner.h"
+#include "core/sim/task_spec.h"
+
+int main(int argc, char** argv) {
+  using namespace flare;
+  if (argc < 4) return std::fprintf(stderr, "usage: %s TASK MODEL_DIR SEED [HORIZON] [EVERY]\n", argv[0]), 2;
+  const std::string task_id = argv[1];
+  auto task = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), task_id);
+  if (!task.ok()) return std::fprintf(stderr, "%s\n", task.status().ToString().c_str()), 1;
+  auto policy = policy::Policy::Load(argv[2]);
+  if (!policy.ok()) return std::fprintf(stderr, "%s\n", policy.status().ToString().c_str()), 1;
+  auto catalog = arbiter::TaskCatalog::Load();
+  if (!catalog.ok()) return std::fprintf(stderr, "%s\n", catalog.status().ToString().c_str()), 1;
+  orch::InProcessSim sim(sim::DefaultTaskConfigDir());
+  std::shared_ptr<policy::Policy> shared(std::move(*policy));
+  orch::LocalPolicy link(shared);
+  orch::OracleMonitor monitor(*catalog);
+  orch::EpisodeSpec spec;
+  spec.task_id = task_id;
+  spec.method = orch::Method::kOracle;
+  spec.seed = std::strtoull(argv[3], nullptr, 10);
+  spec.task_adapter_id = task_id;
+  for (const auto& skill : task->reset_skills) {  // the skills the model has an adapter for
+    const std::string name = task_id + "_reset_" + skill.object;
+    if (std::filesystem::exists(std::string(argv[2]) + "/adapters/" + name)) spec.reset_adapter_ids[skill.object] = name;
+  }
+  spec.horizon_steps = argc > 4 ? std::atoi(argv[4]) : 0;
+  const int every = argc > 5 ? std::atoi(argv[5]) : 10;
+  orch::RunnerOptions options;
+  options.monitor_lockstep = true;
+  std::vector<double> reset_start_state, previous_state;
+  auto out = orch::RunEpisode(spec, *task, sim, link, &monitor, options, [&](const orch::StepInfo& info) {
+    // The state the skill took over in: after the last task step before the first reset step.
+    if (info.mode == orch::Mode::kReset && reset_start_state.empty()) reset_start_state = previous_state;
+    previous_state = sim.env()->GetFlatState();
+    if (info.step % every != 0) return;
+    const sim::Env* env = sim.env();
+    const Pose X_WM = env->ObjectPose_W(task->placement.empty() ? "" : task->placement[0].object);
+    const Eigen::Vector3d e_M = X_WM.q.inverse() * (env->EefPose_W().p - X_WM.p);
+    std::printf("%4d %-8s %-40s lid %5.1f deg  hand_M (%.3f %.3f %.3f) grip %.3f\n", info.step,
+                orch::ModeName(info.mode), info.adapter_id.c_str(), env->LidAngle_rad() * 180 / M_PI, e_M.x(),
+                e_M.y(), e_M.z(), env->GripperOpening_m());
+  });
+  if (!out.ok()) return std::fprintf(stderr, "%s\n", out.status().ToString().c_str()), 1;
+  std::printf("success %d, steps %d, resets %d started, %d succeeded\n", out->success, out->steps, out->resets_started,
+              out->resets_succeeded);
+  if (reset_start_state.empty()) return 0;
+  // The first reset again, outside the loop: the same skill from the state it took over in,
+  // driven by a PolicyRunner as `flare rollout` does.
+  auto env = sim::Env::Create(*task);
+  if (!env.ok()) return std::fprintf(stderr, "%s\n", env.status().ToString().c_str()), 1;
+  if (auto st = (*env)->SetFlatState(reset_start_state); !st.ok()) return std::fprintf(stderr, "%s\n", st.ToString().c_str()), 1;
+  const std::string adapter = spec.reset_adapter_ids.begin()->second;
+  auto p2 = policy::Policy::Load(argv[2]);
+  if (!p2.ok()) return 1;
+  const char* how = std::getenv("PROBE_INSTRUCTION");
+  policy::PolicyRunner runner(std::getenv("PROBE_SHARED") ? shared.get() : p2->get(), adapter, how ? task->reset_skills[0].instruction : "", 0);
+  if (how) std::printf("replay with the instruction '%s'\n", task->reset_skills[0].instruction.c_str());
+  for (int t = 0; t < options.reset_budget_steps; ++t) {
+    auto a = runner.Act((*env)->Observe(false));
+    if (!a.ok()) return std::fprintf(stderr, "%s\n", a.status().ToString().c_str()), 1;
+    if (!(*env)->Step(*a).ok()) return 1;
+    if (t % every == 0) std::printf("replay %4d lid %5.1f deg\n", t, (*env)->LidAngle_rad() * 180 / M_PI);
+    if ((*env)->LidAngle_rad() > 100 * M_PI / 180) {
+      std::printf("replay: lid open after %d steps\n", t + 1);
+      break;
+    }
+  }
+  return 0;
+}
