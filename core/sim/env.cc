@@ -195,6 +195,21 @@ struct Env::Impl : public SceneQuery {
     PhysicsSteps(250);
   }
 
+  // After the state was set by hand: recompute, hold the hand where it is with the fingers open,
+  // and let 0.2 s of physics settle the scene.
+  absl::Status HoldOpenAndSettle() {
+    mj_forward(m.get(), d.get());
+    osc->SetGoal(osc->SitePose_W(d.get()));
+    drop_steps_remaining = 0;
+    SetGripperCommand(-1.0);
+    try {
+      PhysicsSteps(100);
+    } catch (const std::exception& e) {
+      return absl::InternalError(e.what());
+    }
+    return absl::OkStatus();
+  }
+
   void SetGripperCommand(double g) {
     if (drop_steps_remaining > 0) g = -1.0;
     const double target = kFingerMaxOpening_m * (1.0 - std::clamp(g, -1.0, 1.0)) / 2.0;
@@ -438,15 +453,7 @@ absl::Status Env::ResetToLayout(uint64_t seed, const SceneLayout& layout) {
     d->qpos[s.lid_qpos] = it != layout.joints_rad.end() ? std::clamp(it->second, 0.0, 2.0 * M_PI / 3.0) : 2.0 * M_PI / 3.0;
   }
   for (const auto& [name, X] : layout.X_WO) s.SetFreePose(name, X);
-  mj_forward(m, d);
-  s.osc->SetGoal(s.osc->SitePose_W(d));
-  s.drop_steps_remaining = 0;
-  s.SetGripperCommand(-1.0);
-  try {
-    s.PhysicsSteps(100);
-  } catch (const std::exception& e) {
-    return absl::InternalError(e.what());
-  }
+  RETURN_IF_ERROR(s.HoldOpenAndSettle());
   d->time = 0;
   s.step_count = 0;
   s.initial_pose.clear();
@@ -635,15 +642,7 @@ absl::Status Env::HomeArm(uint64_t seed) {
     if (m->jnt_qposadr[j] == s.finger_qpos[0] || m->jnt_qposadr[j] == s.finger_qpos[1]) d->qvel[m->jnt_dofadr[j]] = 0;
   }
   std::fill(d->qacc_warmstart, d->qacc_warmstart + m->nv, 0.0);
-  mj_forward(m, d);
-  s.osc->SetGoal(s.osc->SitePose_W(d));
-  s.drop_steps_remaining = 0;
-  s.SetGripperCommand(-1.0);
-  try {
-    s.PhysicsSteps(100);
-  } catch (const std::exception& e) {
-    return absl::InternalError(e.what());
-  }
+  RETURN_IF_ERROR(s.HoldOpenAndSettle());
   return absl::OkStatus();
 }
 
