@@ -172,22 +172,35 @@ std::vector<std::string> ErrorGroupBodies(const sim::TaskSpec& spec, const std::
   return group;
 }
 
+namespace {
+
+using Readers = std::map<std::string, std::unique_ptr<data::DatasetReader>>;
+
+// The recorded state [time, qpos, qvel] at the failure's timestep (its last step when -1), and
+// that step; each dataset is opened once.
+absl::StatusOr<std::pair<std::vector<double>, int>> StateAtFailure(const MinedFailure& f, Readers& readers) {
+  auto& reader = readers[f.dataset_path];
+  if (!reader) {
+    ASSIGN_OR_RETURN(reader, data::DatasetReader::Open(f.dataset_path));
+  }
+  ASSIGN_OR_RETURN(data::EpisodeRecord rec, reader->ReadDemo(f.demo));
+  if (rec.states.empty()) return absl::InvalidArgumentError(absl::StrCat(f.dataset_path, " ", f.demo, " has no states"));
+  const int last = static_cast<int>(rec.states.size()) - 1;
+  const int t = std::clamp(f.analysis.failure_timestep < 0 ? last : f.analysis.failure_timestep, 0, last);
+  return std::make_pair(std::move(rec.states[t]), t);
+}
+
+}  // namespace
+
 absl::StatusOr<std::vector<std::vector<double>>> FailureStates(const std::vector<MinedFailure>& failures,
                                                                const std::string& skill) {
-  std::map<std::string, std::unique_ptr<data::DatasetReader>> readers;
+  Readers readers;
   std::vector<std::vector<double>> states;
   for (const MinedFailure& f : failures) {
-    const arbiter::FailureAnalysis& a = f.analysis;
-    if (a.recovery_strategy != arbiter::RecoveryStrategy::kReset) continue;
-    if (!skill.empty() && a.reset_object != skill) continue;
-    auto& reader = readers[f.dataset_path];
-    if (!reader) {
-      ASSIGN_OR_RETURN(reader, data::DatasetReader::Open(f.dataset_path));
-    }
-    ASSIGN_OR_RETURN(data::EpisodeRecord rec, reader->ReadDemo(f.demo));
-    if (rec.states.empty()) return absl::InvalidArgumentError(absl::StrCat(f.dataset_path, " ", f.demo, " has no states"));
-    const int last = static_cast<int>(rec.states.size()) - 1;
-    states.push_back(rec.states[std::clamp(a.failure_timestep < 0 ? last : a.failure_timestep, 0, last)]);
+    if (f.analysis.recovery_strategy != arbiter::RecoveryStrategy::kReset) continue;
+    if (!skill.empty() && f.analysis.reset_object != skill) continue;
+    ASSIGN_OR_RETURN(auto state, StateAtFailure(f, readers));
+    states.push_back(std::move(state.first));
   }
   return states;
 }
@@ -198,7 +211,7 @@ absl::StatusOr<ExtractSummary> ExtractAssets(const sim::TaskSpec& spec, const st
   fs::create_directories(out_dir, ec);
   if (ec) return absl::PermissionDeniedError(absl::StrCat(out_dir, ": ", ec.message()));
   ASSIGN_OR_RETURN(auto env, sim::Env::Create(spec));
-  std::map<std::string, std::unique_ptr<data::DatasetReader>> readers;
+  Readers readers;
   ExtractSummary sum;
   for (const MinedFailure& f : failures) {
     const arbiter::FailureAnalysis& a = f.analysis;
@@ -214,15 +227,9 @@ absl::StatusOr<ExtractSummary> ExtractAssets(const sim::TaskSpec& spec, const st
       ++sum.skipped["other skill"];
       continue;
     }
-    auto& reader = readers[f.dataset_path];
-    if (!reader) {
-      ASSIGN_OR_RETURN(reader, data::DatasetReader::Open(f.dataset_path));
-    }
-    ASSIGN_OR_RETURN(data::EpisodeRecord rec, reader->ReadDemo(f.demo));
-    if (rec.states.empty()) return absl::InvalidArgumentError(absl::StrCat(f.dataset_path, " ", f.demo, " has no states"));
-    const int t = std::clamp(a.failure_timestep < 0 ? static_cast<int>(rec.states.size()) - 1 : a.failure_timestep, 0,
-                             static_cast<int>(rec.states.size()) - 1);
-    if (auto s = env->SetFlatState(rec.states[t]); !s.ok()) {
+    ASSIGN_OR_RETURN(auto state_and_step, StateAtFailure(f, readers));
+    const int t = state_and_step.second;
+    if (auto s = env->SetFlatState(state_and_step.first); !s.ok()) {
       return absl::InvalidArgumentError(absl::StrCat(f.dataset_path, " ", f.demo, " step ", t, ": ", s.message()));
     }
     // Where the failure left the hand (kept in the asset, relative to the group once at rest).
