@@ -1,5 +1,7 @@
 // Developer tool: one closed-loop episode in-process (oracle monitor), printing every few steps
-// the mode, the adapter, the coffee lid's angle and the hand's position relative to the machine.
+// the mode, the adapter, the coffee lid's angle and the hand's position relative to the machine;
+// then the episode's first reset replayed outside the loop by a PolicyRunner (as `flare rollout`
+// runs it), from the state the skill took over in and from the state one control step later.
 //   flare_loop_probe TASK MODEL_DIR SEED [HORIZON] [EVERY]
 #include <cstdio>
 #include <cstdlib>
@@ -40,10 +42,15 @@ int main(int argc, char** argv) {
   const int every = argc > 5 ? std::atoi(argv[5]) : 10;
   orch::RunnerOptions options;
   options.monitor_lockstep = true;
-  std::vector<double> reset_start_state, previous_state;
+  std::vector<double> takeover_state, one_step_later, previous_state;
+  std::string reset_adapter;
   auto out = orch::RunEpisode(spec, *task, sim, link, &monitor, options, [&](const orch::StepInfo& info) {
     // The state the skill took over in: after the last task step before the first reset step.
-    if (info.mode == orch::Mode::kReset && reset_start_state.empty()) reset_start_state = previous_state;
+    if (info.mode == orch::Mode::kReset && reset_adapter.empty()) {
+      reset_adapter = info.adapter_id;
+      takeover_state = previous_state;
+      one_step_later = sim.env()->GetFlatState();
+    }
     previous_state = sim.env()->GetFlatState();
     if (info.step % every != 0) return;
     const sim::Env* env = sim.env();
@@ -56,27 +63,32 @@ int main(int argc, char** argv) {
   if (!out.ok()) return std::fprintf(stderr, "%s\n", out.status().ToString().c_str()), 1;
   std::printf("success %d, steps %d, resets %d started, %d succeeded\n", out->success, out->steps, out->resets_started,
               out->resets_succeeded);
-  if (reset_start_state.empty()) return 0;
-  // The first reset again, outside the loop: the same skill from the state it took over in,
-  // driven by a PolicyRunner as `flare rollout` does.
-  auto env = sim::Env::Create(*task);
-  if (!env.ok()) return std::fprintf(stderr, "%s\n", env.status().ToString().c_str()), 1;
-  if (auto st = (*env)->SetFlatState(reset_start_state); !st.ok()) return std::fprintf(stderr, "%s\n", st.ToString().c_str()), 1;
-  const std::string adapter = spec.reset_adapter_ids.begin()->second;
-  auto p2 = policy::Policy::Load(argv[2]);
-  if (!p2.ok()) return 1;
-  const char* how = std::getenv("PROBE_INSTRUCTION");
-  policy::PolicyRunner runner(std::getenv("PROBE_SHARED") ? shared.get() : p2->get(), adapter, how ? task->reset_skills[0].instruction : "", 0);
-  if (how) std::printf("replay with the instruction '%s'\n", task->reset_skills[0].instruction.c_str());
-  for (int t = 0; t < options.reset_budget_steps; ++t) {
-    auto a = runner.Act((*env)->Observe(false));
-    if (!a.ok()) return std::fprintf(stderr, "%s\n", a.status().ToString().c_str()), 1;
-    if (!(*env)->Step(*a).ok()) return 1;
-    if (t % every == 0) std::printf("replay %4d lid %5.1f deg\n", t, (*env)->LidAngle_rad() * 180 / M_PI);
-    if ((*env)->LidAngle_rad() > 100 * M_PI / 180) {
-      std::printf("replay: lid open after %d steps\n", t + 1);
-      break;
+  if (reset_adapter.empty()) return 0;
+  for (const auto& [name, state] : {std::pair<const char*, const std::vector<double>*>{"takeover", &takeover_state},
+                                    {"one step later", &one_step_later}}) {
+    auto env = sim::Env::Create(*task);
+    if (!env.ok()) return std::fprintf(stderr, "%s\n", env.status().ToString().c_str()), 1;
+    if (auto st = (*env)->SetFlatState(*state); !st.ok()) return std::fprintf(stderr, "%s\n", st.ToString().c_str()), 1;
+    policy::PolicyRunner runner(shared.get(), reset_adapter, "", 0);  // the adapter's own instruction
+    // Done as the loop's oracle says during that reset.
+    std::string object;
+    for (const auto& [o, a] : spec.reset_adapter_ids)
+      if (a == reset_adapter) object = o;
+    auto entry = (*catalog)->Find(task_id);
+    if (!entry.ok()) return std::fprintf(stderr, "%s\n", entry.status().ToString().c_str()), 1;
+    auto done = [&] { return (*entry)->oracle.VerdictFromEnv(**env, object).scene_valid; };
+    int t = 0;
+    for (; t < options.reset_budget_steps && !done(); ++t) {
+      auto a = runner.Act((*env)->Observe(false));
+      if (!a.ok()) return std::fprintf(stderr, "%s\n", a.status().ToString().c_str()), 1;
+      if (auto r = (*env)->Step(*a); !r.ok()) return std::fprintf(stderr, "%s\n", r.status().ToString().c_str()), 1;
     }
+    std::string holding;
+    for (const auto& [p, holds] : (*env)->OodPredicates())
+      if (holds) holding += " " + p;
+    std::printf("replay from the %s state: %s after %d steps (lid %.1f deg%s%s)\n", name,
+                done() ? "reset done" : "not done", t, (*env)->LidAngle_rad() * 180 / M_PI,
+                holding.empty() ? "" : "; still holding:", holding.c_str());
   }
   return 0;
 }
