@@ -174,6 +174,22 @@ TEST_F(OracleTest, CoffeeScenes) {
   }
 }
 
+TEST_F(OracleTest, AResetIsDoneWhenItsOwnPredicatesNoLongerHold) {
+  const OracleTask& oracle = Entry("coffee_d0").oracle;
+  // The lid is open again over a pod still jammed in the holder (the pod skill's predicate).
+  const std::map<std::string, bool> lid_opened = {{"lid_closed_on_unseated_pod", false}, {"pod_jammed", true}};
+  const Verdict during_lid_reset = oracle.VerdictFromPredicates(lid_opened, 40, "coffee_machine_lid");
+  EXPECT_TRUE(during_lid_reset.scene_valid);
+  EXPECT_EQ(during_lid_reset.reset_skill, "");
+  EXPECT_THAT(during_lid_reset.rationale, HasSubstr("the coffee_machine_lid reset is done (pod_jammed still holds"));
+  // Outside a reset the same scene calls for the pod reset, and during the pod's own reset it is not done.
+  EXPECT_EQ(oracle.VerdictFromPredicates(lid_opened, 40).reset_skill, "coffee_pod");
+  EXPECT_FALSE(oracle.VerdictFromPredicates(lid_opened, 40, "coffee_pod").scene_valid);
+  // While the lid's own predicate holds, its reset goes on.
+  const std::map<std::string, bool> lid_still_shut = {{"lid_closed_on_unseated_pod", true}, {"pod_jammed", true}};
+  EXPECT_EQ(oracle.VerdictFromPredicates(lid_still_shut, 40, "coffee_machine_lid").reset_skill, "coffee_machine_lid");
+}
+
 TEST_F(OracleTest, StackThreeScenes) {
   const OracleTask& oracle = Entry("stack_three_d0").oracle;
   {

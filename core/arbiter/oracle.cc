@@ -82,7 +82,32 @@ OracleTask::Decision OracleTask::Decide(const std::map<std::string, bool>& predi
 Verdict OracleTask::VerdictFromPredicates(const std::map<std::string, bool>& predicates, int step,
                                           const std::string& active_reset_skill) const {
   const double start = NowMs();
-  const Decision d = Decide(predicates);
+  Decision d = Decide(predicates);
+  // A reset is done when its own skill's predicates no longer hold, whatever else does: the lid
+  // opened over a pod still jammed in the holder hands back to the task, which may retry the pod
+  // (or the monitor start the next reset from task mode).
+  if (!active_reset_skill.empty() && !d.scene_valid && d.reset_object != active_reset_skill) {
+    for (const Skill& skill : skills_) {
+      if (skill.object != active_reset_skill) continue;
+      const bool own_holds = std::any_of(skill.predicates.begin(), skill.predicates.end(), [&](const std::string& p) {
+        auto it = predicates.find(p);
+        return it != predicates.end() && it->second;
+      });
+      if (!own_holds) {
+        Verdict done;
+        done.step = step;
+        done.backend = kOracleBackend;
+        done.from_privileged_state = true;
+        done.confidence = 1.0;
+        done.option = "A";
+        done.scene_valid = true;
+        done.rationale = absl::StrCat("oracle (privileged state): the ", active_reset_skill, " reset is done (",
+                                      absl::StrJoin(d.true_predicates, ", "), " still holds, for the task to retry)");
+        done.latency_ms = NowMs() - start;
+        return done;
+      }
+    }
+  }
   Verdict v;
   v.step = step;
   v.backend = kOracleBackend;

@@ -37,7 +37,8 @@ class OracleTask {
   };
   Decision Decide(const std::map<std::string, bool>& ood_predicates) const;
 
-  // A verdict for the current scene. `active_reset_skill` only changes the rationale's wording.
+  // A verdict for the current scene. During a reset (`active_reset_skill` set) the scene counts as
+  // valid once that skill's own predicates no longer hold, even if another skill's still do.
   Verdict VerdictFromPredicates(const std::map<std::string, bool>& ood_predicates, int step,
                                 const std::string& active_reset_skill = "") const;
   // Reads the predicates from the env (cheap enough for every control step; see docs/benchmarks.md).
