@@ -190,6 +190,21 @@ TEST_F(OracleTest, AResetIsDoneWhenItsOwnPredicatesNoLongerHold) {
   EXPECT_EQ(oracle.VerdictFromPredicates(lid_still_shut, 40, "coffee_machine_lid").reset_skill, "coffee_machine_lid");
 }
 
+TEST_F(OracleTest, AResetIsNotDoneWhileTheHandHoldsItsObject) {
+  const OracleTask& oracle = Entry("coffee_d0").oracle;
+  // A toppled pod picked up in its reset: no predicate holds (a held pod is not "toppled").
+  const std::map<std::string, bool> pod_lifted = {{"pod_toppled", false}, {"pod_jammed", false}};
+  const Verdict held = oracle.VerdictFromPredicates(pod_lifted, 60, "coffee_pod", {"coffee_pod"});
+  EXPECT_FALSE(held.scene_valid);
+  EXPECT_EQ(held.reset_skill, "coffee_pod");
+  EXPECT_THAT(held.rationale, HasSubstr("the hand still holds coffee_pod"));
+  // Set down and let go, the reset is done; holding something else does not keep it going.
+  EXPECT_TRUE(oracle.VerdictFromPredicates(pod_lifted, 90, "coffee_pod").scene_valid);
+  EXPECT_TRUE(oracle.VerdictFromPredicates(pod_lifted, 90, "coffee_machine_lid", {"coffee_pod"}).scene_valid);
+  // Outside a reset a held pod is the task going on.
+  EXPECT_TRUE(oracle.VerdictFromPredicates(pod_lifted, 90, "", {"coffee_pod"}).scene_valid);
+}
+
 TEST_F(OracleTest, StackThreeScenes) {
   const OracleTask& oracle = Entry("stack_three_d0").oracle;
   {

@@ -99,7 +99,8 @@ class OracleAnalyst final : public Analyst {
       return absl::InvalidArgumentError(absl::StrCat("the oracle needs privileged state, and the frame at step ",
                                                      last.step, " carries none"));
     }
-    return (*entry)->oracle.VerdictFromPredicates(last.privileged->ood_predicates, last.step, window.active_reset_skill);
+    return (*entry)->oracle.VerdictFromPredicates(last.privileged->ood_predicates, last.step, window.active_reset_skill,
+                                                 last.privileged->grasped_objects);
   }
 
  private:

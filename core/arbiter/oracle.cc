@@ -80,9 +80,27 @@ OracleTask::Decision OracleTask::Decide(const std::map<std::string, bool>& predi
 }
 
 Verdict OracleTask::VerdictFromPredicates(const std::map<std::string, bool>& predicates, int step,
-                                          const std::string& active_reset_skill) const {
+                                          const std::string& active_reset_skill,
+                                          const std::vector<std::string>& grasped_objects) const {
   const double start = NowMs();
   Decision d = Decide(predicates);
+  // While the hand holds the object being reset, the reset goes on whatever the predicates say.
+  if (!active_reset_skill.empty() &&
+      std::find(grasped_objects.begin(), grasped_objects.end(), active_reset_skill) != grasped_objects.end()) {
+    Verdict going_on;
+    going_on.step = step;
+    going_on.backend = kOracleBackend;
+    going_on.from_privileged_state = true;
+    going_on.confidence = 1.0;
+    going_on.reset_skill = active_reset_skill;
+    for (const auto& o : options_) {
+      if (o.reset_skill == active_reset_skill) going_on.option = o.letter;
+    }
+    going_on.rationale = absl::StrCat("oracle (privileged state): the hand still holds ", active_reset_skill,
+                                      "; its reset goes on");
+    going_on.latency_ms = NowMs() - start;
+    return going_on;
+  }
   // A reset is done when its own skill's predicates no longer hold, whatever else does: the lid
   // opened over a pod still jammed in the holder hands back to the task, which may retry the pod
   // (or the monitor start the next reset from task mode).
@@ -138,7 +156,11 @@ Verdict OracleTask::VerdictFromPredicates(const std::map<std::string, bool>& pre
 
 Verdict OracleTask::VerdictFromEnv(const sim::Env& env, const std::string& active_reset_skill) const {
   const double start = NowMs();
-  Verdict v = VerdictFromPredicates(env.OodPredicates(), env.step_count(), active_reset_skill);
+  std::vector<std::string> grasped;
+  for (const std::string& o : env.ObjectNames()) {
+    if (env.IsGrasping(o)) grasped.push_back(o);
+  }
+  Verdict v = VerdictFromPredicates(env.OodPredicates(), env.step_count(), active_reset_skill, grasped);
   v.latency_ms = NowMs() - start;
   return v;
 }

@@ -38,9 +38,12 @@ class OracleTask {
   Decision Decide(const std::map<std::string, bool>& ood_predicates) const;
 
   // A verdict for the current scene. During a reset (`active_reset_skill` set) the scene counts as
-  // valid once that skill's own predicates no longer hold, even if another skill's still do.
+  // valid once that skill's own predicates no longer hold, even if another skill's still do, and
+  // the hand has let go of the skill's object (`grasped_objects`): a toppled pod picked up is no
+  // longer "toppled", but it is not yet standing either.
   Verdict VerdictFromPredicates(const std::map<std::string, bool>& ood_predicates, int step,
-                                const std::string& active_reset_skill = "") const;
+                                const std::string& active_reset_skill = "",
+                                const std::vector<std::string>& grasped_objects = {}) const;
   // Reads the predicates from the env (cheap enough for every control step; see docs/benchmarks.md).
   Verdict VerdictFromEnv(const sim::Env& env, const std::string& active_reset_skill = "") const;
 

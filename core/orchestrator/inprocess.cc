@@ -42,7 +42,10 @@ absl::StatusOr<MonitorFrame> FrameFromEnv(const sim::Env& env, bool with_images,
   MonitorFrame f;
   f.step = env.step_count();
   f.ood_predicates = env.OodPredicates();
-  for (const std::string& o : env.ObjectNames()) f.object_poses_W[o] = env.ObjectPose_W(o);
+  for (const std::string& o : env.ObjectNames()) {
+    f.object_poses_W[o] = env.ObjectPose_W(o);
+    if (env.IsGrasping(o)) f.grasped_objects.push_back(o);
+  }
   if (with_images) {
     for (const char* cam : {"agentview", "robot0_eye_in_hand"}) {
       absl::StatusOr<sim::Image> img = env.Render(cam, image_px, image_px);

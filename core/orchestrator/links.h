@@ -19,6 +19,7 @@ struct MonitorFrame {
   std::map<std::string, sim::Image> images;  // camera name -> image; empty when not rendered
   std::map<std::string, bool> ood_predicates;  // e.g. "pod_toppled" (ground truth; the oracle's input)
   std::map<std::string, Pose> object_poses_W;
+  std::vector<std::string> grasped_objects;  // held between both finger pads (the oracle's input too)
 };
 
 struct SimStepOut {

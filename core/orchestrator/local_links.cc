@@ -28,7 +28,8 @@ absl::StatusOr<MonitorVerdict> OracleMonitor::Judge(const MonitorQuery& query) {
   absl::StatusOr<const arbiter::TaskCatalog::Entry*> entry = catalog_->Find(query.task_id);
   if (!entry.ok()) return entry.status();
   const arbiter::Verdict v = (*entry)->oracle.VerdictFromPredicates(query.frame.ood_predicates, query.frame.step,
-                                                                     query.resetting ? query.reset_object : "");
+                                                                     query.resetting ? query.reset_object : "",
+                                                                     query.frame.grasped_objects);
   MonitorVerdict out;
   out.confidence = v.confidence;
   out.rationale = absl::StrCat("[oracle] ", v.rationale);

@@ -38,6 +38,9 @@ struct ReorientSkill {
   double rest_z_m = 0;        // the frame's height above the table when the object stands on it
   double lift_z_m = 0.15;     // lift height above the table
   double grasp_above_m = 0;   // grip height above the frame when upright (for the lowering target)
+  // When set, the lowering ends once this (the held object's lowest point above the table) is
+  // under 3 mm: a tilted object is let go as it touches, not pressed on toward its target.
+  std::function<double(const Env&)> clearance_m;
 };
 
 // The hand orientation pointing along -up_W with the fingers along `finger_W` (made orthogonal).
@@ -187,6 +190,7 @@ std::vector<Phase> ReorientPlan(const ReorientSkill& sk, const Style& st) {
                   kClose, 0.004, 0.06, 2, 50, 0.6});
   plan.back().hold_object = obj;
   plan.back().retry_from = approach;
+  if (sk.clearance_m) plan.back().done = [=](const Env& env) { return sk.clearance_m(env) < 0.003; };
   plan.push_back({"release_" + obj, [=](const Env&) { return memo->hold_W; }, st.open, 1.0, 10.0, st.pause_steps + 4,
                   st.pause_steps + 4, 1.0, [=](const Env& env) { memo->hold_W = env.EefPose_W(); }});
   // Back away along the hand's axis, then up.
@@ -325,8 +329,13 @@ std::vector<Phase> ResetPlan(const TaskSpec& spec, const Style& style) {
     sk.final_tilt_rad = 0;
     sk.rest_z_m = kCoffeePodHalfHeight_m;
     // A lying pod is set down tilted (see PodGrasp); its frame is then higher by r sin + h cos - h.
-    sk.final_tilt_rad = 20 * kDeg;
+    sk.final_tilt_rad = 35 * kDeg;
     sk.rest_z_m = kCoffeePodRadius_m * std::sin(sk.final_tilt_rad) + kCoffeePodHalfHeight_m * std::cos(sk.final_tilt_rad) + 0.004;
+    sk.clearance_m = [](const Env& env) {
+      const Pose X = env.ObjectPose_W("coffee_pod");
+      const double a = AxisTiltFromVertical_rad(X);
+      return X.p.z() - kTableTop_m - kCoffeePodRadius_m * std::sin(a) - kCoffeePodHalfHeight_m * std::cos(a);
+    };
   } else if (skill == "cubeC") {
     st.open = kOpen;  // fully open, as the stack experts (expert_stack.cc)
     sk.plan_grasp = BoxGrasp("cubeC", Eigen::Vector3d::Zero(), {}, false);

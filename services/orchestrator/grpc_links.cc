@@ -155,6 +155,7 @@ class GrpcSim : public SimLink {
     f.step = resp.state().step();
     for (const auto& [k, v] : resp.state().ood_predicates()) f.ood_predicates[k] = v;
     for (const auto& [k, v] : resp.state().object_poses_world()) f.object_poses_W[k] = PoseFromProto(v);
+    f.grasped_objects.assign(resp.state().grasped_objects().begin(), resp.state().grasped_objects().end());
     if (with_images) {
       for (const char* cam : {"agentview", "robot0_eye_in_hand"}) {
         absl::StatusOr<sim::Image> img = Render(cam, opts_.image_px, opts_.image_px);
@@ -314,6 +315,7 @@ class GrpcMonitor : public MonitorLink {
     v1::PrivilegedState* ps = f->mutable_privileged();
     ps->set_step(q.frame.step);
     for (const auto& [k, v] : q.frame.ood_predicates) (*ps->mutable_ood_predicates())[k] = v;
+    for (const std::string& o : q.frame.grasped_objects) ps->add_grasped_objects(o);
     for (const auto& [name, img] : q.frame.images) {
       v1::NamedImage* ni = f->add_images();
       ni->set_name(name + "_image");
