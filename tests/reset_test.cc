@@ -421,6 +421,41 @@ TEST(ResetExpert, CoffeeLidIsOpened) { ExpectExpertResets("coffee_d0", "coffee_m
 TEST(ResetExpert, TripodIsStoodUp) { ExpectExpertResets("threading_d0", "tripod", 0); }
 TEST(ResetExpert, CoffeeLidIsOpenedFromTheFailuresHand) { ExpectExpertResets("coffee_d0", "coffee_machine_lid", 0, 1.0); }
 
+// A lying pod is turned short of upright and let go the moment its lower edge touches the table
+// (pressing it on toward the lowering target twisted it past its tipping angle).
+// A lying pod is turned short of upright and lowered; the lowering ends the moment its lower edge
+// touches the table (pressing it on toward the target twisted it past its tipping angle).
+TEST(ResetExpert, CoffeePodIsLetGoAsItTouchesTheTable) {
+  const sim::TaskSpec spec = Task("coffee_d0");
+  auto assets = SyntheticAssets(spec, "coffee_pod", 4, TestDir());
+  ASSERT_FALSE(assets.empty());
+  auto reset_spec = sim::MakeResetTaskSpec(spec, "coffee_pod", assets);
+  ASSERT_TRUE(reset_spec.ok()) << reset_spec.status();
+  auto env = sim::Env::Create(*reset_spec);
+  ASSERT_TRUE(env.ok()) << env.status();
+  auto clearance_m = [&] {
+    const Pose X = (*env)->ObjectPose_W("coffee_pod");
+    const double a = sim::AxisTiltFromVertical_rad(X);
+    return X.p.z() - sim::kTableTop_m - sim::kCoffeePodRadius_m * std::sin(a) - sim::kCoffeePodHalfHeight_m * std::cos(a);
+  };
+  int touched_lowerings = 0;
+  for (uint64_t seed = 0; seed < 10; ++seed) {
+    SCOPED_TRACE(seed);
+    ASSERT_TRUE((*env)->Reset(seed).ok());
+    auto expert = sim::ScriptedExpert::Create(*reset_spec, seed);
+    ASSERT_TRUE(expert.ok()) << expert.status();
+    int touching_steps = 0;  // control steps of the lowering with the pod's edge on the table
+    for (int t = 0; t < reset_spec->horizon_steps; ++t) {
+      auto r = (*env)->Step((*expert)->Act(**env));
+      ASSERT_TRUE(r.ok()) << r.status();
+      if ((*expert)->PhaseName() == "lower_coffee_pod" && clearance_m() < 0.003) ++touching_steps;
+    }
+    EXPECT_LE(touching_steps, 3);
+    touched_lowerings += touching_steps > 0;
+  }
+  EXPECT_GE(touched_lowerings, 3);
+}
+
 TEST(MinedFailures, MalformedLineNamesLineAndField) {
   const std::string dir = TestDir();
   std::ofstream(dir + "/failures.jsonl") << R"({"episode_id": "e", "task_id": "coffee_d0", "dataset": "r.hdf5", "demo": "demo_0"})"

@@ -17,7 +17,7 @@
 
 int main(int argc, char** argv) {
   using namespace flare;
-  if (argc < 4) return std::fprintf(stderr, "usage: %s TASK MODEL_DIR SEED [HORIZON] [EVERY]\n", argv[0]), 2;
+  if (argc < 4) return std::fprintf(stderr, "usage: %s TASK MODEL_DIR SEED [HORIZON] [EVERY] [TOPPLE_STEP OBJECT]\n", argv[0]), 2;
   const std::string task_id = argv[1];
   auto task = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), task_id);
   if (!task.ok()) return std::fprintf(stderr, "%s\n", task.status().ToString().c_str()), 1;
@@ -40,6 +40,12 @@ int main(int argc, char** argv) {
   }
   spec.horizon_steps = argc > 4 ? std::atoi(argv[4]) : 0;
   const int every = argc > 5 ? std::atoi(argv[5]) : 10;
+  if (argc > 7) {  // a topple fault on OBJECT at STEP, as `flare eval --fault topple:STEP:OBJECT`
+    orch::ScheduledFault f;
+    f.step = std::atoi(argv[6]);
+    f.fault = sim::Fault{sim::FaultKind::kToppleObject, argv[7], 0.1, spec.seed};
+    spec.faults.push_back(f);
+  }
   orch::RunnerOptions options;
   options.monitor_lockstep = true;
   std::vector<double> takeover_state, one_step_later, previous_state;
