@@ -108,7 +108,14 @@ int RunResetDemos(const std::vector<std::string>& argv) {
   o.out_path = measure ? "" : args->Get("out");
   o.overwrite = args->Has("overwrite");
   o.images = args->Has("images");
+  // Demos written against the goal (attempts when only measuring).
+  Progress progress(absl::StrCat("reset demos ", reset_spec->reset_skill), measure ? *attempts : *n);
+  o.on_attempt = [&](const reset::DemoStats& s) {
+    progress.Update(measure ? s.attempts : s.written,
+                    absl::StrCat("attempts ", s.attempts, ", expert successes ", s.successes));
+  };
   auto stats = reset::RecordResetDemos(*reset_spec, o);
+  progress.Finish();
   if (!stats.ok()) return Fail(stats.status());
   const Interval ci = WilsonInterval(stats->successes, stats->attempts);
   std::printf("reset skill %s of %s: %d successes in %d attempts on failure scenes from %zu assets (%d kept as demos, "

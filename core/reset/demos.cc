@@ -86,6 +86,7 @@ absl::StatusOr<DemoStats> RecordResetDemos(const sim::TaskSpec& spec, const Demo
     stats.steps += recorder.steps();
     if (!success) {
       stats.failed_seeds.push_back(seed);
+      if (o.on_attempt) o.on_attempt(stats);
       continue;
     }
     ++stats.successes;
@@ -97,10 +98,12 @@ absl::StatusOr<DemoStats> RecordResetDemos(const sim::TaskSpec& spec, const Demo
     }
     if (!segmented) {
       ++stats.unsegmented;
+      if (o.on_attempt) o.on_attempt(stats);
       continue;
     }
     ++stats.written;
     if (writer) RETURN_IF_ERROR(writer->AppendDemo(rec));
+    if (o.on_attempt) o.on_attempt(stats);
   }
   stats.wall_s = NowS() - t0;
   if (o.num_demos > 0 && stats.written < o.num_demos) {

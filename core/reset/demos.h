@@ -6,6 +6,7 @@
 #pragma once
 
 #include <cstdint>
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -48,6 +49,8 @@ struct DemoOptions {
   int max_attempts = 0;   // 0: 3 * num_demos + 10
   uint64_t seed = 0;      // attempt k uses scene seed seed + k
   std::string out_path;   // empty: measure only
+  // Called after every attempt with the counts so far (a progress display); may be empty.
+  std::function<void(const DemoStats&)> on_attempt;
   bool overwrite = false;
   bool images = false;
 };
