@@ -209,7 +209,7 @@ std::vector<Phase> ReorientPlan(const ReorientSkill& sk, const Style& st) {
 // The pod: lying (tilt > 45 deg) it is grasped across its middle with the fingers square to its
 // axis and turned up about the finger axis, so the hand ends up pointing sideways; the wrist would
 // touch the table with the pod fully upright at table height, so the pod is set down tilted by
-// 20 degrees and falls back onto its base (it tips only beyond 46 degrees). The end that goes up is
+// 35 degrees and falls back onto its base (it tips only beyond 46 degrees). The end that goes up is
 // the one pointing away from the robot, so the hand points outward. Standing (a pod jammed on the
 // holder) it is picked from the top like the task's expert does.
 void PodGrasp(const Env& env, Memo* m) {
@@ -326,8 +326,6 @@ std::vector<Phase> ResetPlan(const TaskSpec& spec, const Style& style) {
   if (skill == "coffee_pod") {
     st.open = -0.7;
     sk.plan_grasp = PodGrasp;
-    sk.final_tilt_rad = 0;
-    sk.rest_z_m = kCoffeePodHalfHeight_m;
     // A lying pod is set down tilted (see PodGrasp); its frame is then higher by r sin + h cos - h.
     sk.final_tilt_rad = 35 * kDeg;
     sk.rest_z_m = kCoffeePodRadius_m * std::sin(sk.final_tilt_rad) + kCoffeePodHalfHeight_m * std::cos(sk.final_tilt_rad) + 0.004;
