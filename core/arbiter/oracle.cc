@@ -83,72 +83,59 @@ Verdict OracleTask::VerdictFromPredicates(const std::map<std::string, bool>& pre
                                           const std::string& active_reset_skill,
                                           const std::vector<std::string>& grasped_objects) const {
   const double start = NowMs();
-  Decision d = Decide(predicates);
-  // While the hand holds the object being reset, the reset goes on whatever the predicates say.
-  if (!active_reset_skill.empty() &&
-      std::find(grasped_objects.begin(), grasped_objects.end(), active_reset_skill) != grasped_objects.end()) {
-    Verdict going_on;
-    going_on.step = step;
-    going_on.backend = kOracleBackend;
-    going_on.from_privileged_state = true;
-    going_on.confidence = 1.0;
-    going_on.reset_skill = active_reset_skill;
-    for (const auto& o : options_) {
-      if (o.reset_skill == active_reset_skill) going_on.option = o.letter;
-    }
-    going_on.rationale = absl::StrCat("oracle (privileged state): the hand still holds ", active_reset_skill,
-                                      "; its reset goes on");
-    going_on.latency_ms = NowMs() - start;
-    return going_on;
-  }
-  // A reset is done when its own skill's predicates no longer hold, whatever else does: the lid
-  // opened over a pod still jammed in the holder hands back to the task, which may retry the pod
-  // (or the monitor start the next reset from task mode).
-  if (!active_reset_skill.empty() && !d.scene_valid && d.reset_object != active_reset_skill) {
-    for (const Skill& skill : skills_) {
-      if (skill.object != active_reset_skill) continue;
-      const bool own_holds = std::any_of(skill.predicates.begin(), skill.predicates.end(), [&](const std::string& p) {
-        auto it = predicates.find(p);
-        return it != predicates.end() && it->second;
-      });
-      if (!own_holds) {
-        Verdict done;
-        done.step = step;
-        done.backend = kOracleBackend;
-        done.from_privileged_state = true;
-        done.confidence = 1.0;
-        done.option = "A";
-        done.scene_valid = true;
-        done.rationale = absl::StrCat("oracle (privileged state): the ", active_reset_skill, " reset is done (",
-                                      absl::StrJoin(d.true_predicates, ", "), " still holds, for the task to retry)");
-        done.latency_ms = NowMs() - start;
-        return done;
-      }
-    }
-  }
+  const Decision d = Decide(predicates);
   Verdict v;
   v.step = step;
   v.backend = kOracleBackend;
   v.from_privileged_state = true;
   v.confidence = 1.0;
-  if (d.out_of_scope) {
+  auto reset = [&](const std::string& object, std::string rationale) {
+    v.reset_skill = object;
+    for (const auto& o : options_) {
+      if (o.reset_skill == object) v.option = o.letter;
+    }
+    v.rationale = std::move(rationale);
+  };
+  auto valid = [&](std::string rationale) {
+    v.option = "A";
+    v.scene_valid = true;
+    v.rationale = std::move(rationale);
+  };
+  // During a reset: is it one of this task's skills, and do its own predicates still hold?
+  const bool known_skill = std::any_of(skills_.begin(), skills_.end(),
+                                       [&](const Skill& skill) { return skill.object == active_reset_skill; });
+  const bool own_holds =
+      !active_reset_skill.empty() && std::any_of(skills_.begin(), skills_.end(), [&](const Skill& skill) {
+        return skill.object == active_reset_skill &&
+               std::any_of(skill.predicates.begin(), skill.predicates.end(), [&](const std::string& p) {
+                 auto it = predicates.find(p);
+                 return it != predicates.end() && it->second;
+               });
+      });
+  if (!active_reset_skill.empty() &&
+      std::find(grasped_objects.begin(), grasped_objects.end(), active_reset_skill) != grasped_objects.end()) {
+    // While the hand holds the object being reset, the reset goes on whatever the predicates say.
+    reset(active_reset_skill,
+          absl::StrCat("oracle (privileged state): the hand still holds ", active_reset_skill, "; its reset goes on"));
+  } else if (!active_reset_skill.empty() && !d.scene_valid && d.reset_object != active_reset_skill && known_skill &&
+             !own_holds) {
+    // A reset is done when its own skill's predicates no longer hold, whatever else does: the lid
+    // opened over a pod still jammed in the holder hands back to the task, which may retry the pod
+    // (or the monitor start the next reset from task mode).
+    valid(absl::StrCat("oracle (privileged state): the ", active_reset_skill, " reset is done (",
+                       absl::StrJoin(d.true_predicates, ", "), " still holds, for the task to retry)"));
+  } else if (d.out_of_scope) {
     v.undecided = true;
     v.unrecoverable = true;
     v.rationale = absl::StrCat("oracle (privileged state): ", absl::StrJoin(d.true_predicates, ", "),
                                " holds and no reset skill covers it");
   } else if (d.scene_valid) {
-    v.option = "A";
-    v.scene_valid = true;
-    v.rationale = active_reset_skill.empty() ? "oracle (privileged state): no OOD predicate holds"
-                                             : absl::StrCat("oracle (privileged state): no OOD predicate holds; the ",
-                                                            active_reset_skill, " reset is done");
+    valid(active_reset_skill.empty() ? "oracle (privileged state): no OOD predicate holds"
+                                     : absl::StrCat("oracle (privileged state): no OOD predicate holds; the ",
+                                                    active_reset_skill, " reset is done"));
   } else {
-    v.reset_skill = d.reset_object;
-    for (const auto& o : options_) {
-      if (o.reset_skill == d.reset_object) v.option = o.letter;
-    }
-    v.rationale = absl::StrCat("oracle (privileged state): ", absl::StrJoin(d.true_predicates, ", "), " -> reset ",
-                               d.reset_object);
+    reset(d.reset_object, absl::StrCat("oracle (privileged state): ", absl::StrJoin(d.true_predicates, ", "),
+                                       " -> reset ", d.reset_object));
   }
   v.latency_ms = NowMs() - start;
   return v;
