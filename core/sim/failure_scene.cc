@@ -52,8 +52,8 @@ absl::StatusOr<SceneLayout> SampleFailureLayout(const TaskSpec& spec, const std:
   }
   double x_range[2] = {kGroupX_m[0], kGroupX_m[1]}, y_range[2] = {kGroupY_m[0], kGroupY_m[1]},
          yaw_range[2] = {0.0, 2 * M_PI};
-  // A skill whose anchor stays where the task put it (the coffee machine) is re-placed within
-  // the task's own range for the anchor.
+  // A skill with "task_range" placement (the coffee machine's lid, the coffee pod) is re-placed
+  // within the task's own range for its anchor.
   const ResetSkill* skill = FindResetSkill(spec, asset.skill);
   if (skill != nullptr && skill->group_placement == "task_range") {
     for (const auto& pr : spec.placement) {

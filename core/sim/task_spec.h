@@ -50,12 +50,13 @@ struct ResetSkill {
   int horizon_steps = 300;  // control steps of one reset episode
   // The share of the skill's reset scenes that start with the hand where the failure left it
   // (when the asset records it; the rest start from the home pose). In the closed loop the skill
-  // takes over from that hand, not from home. Off by default: on coffee_d0's lid it did not make
-  // the learned skill better (docs/reset.md).
+  // takes over from that hand, not from home. Off by default: the pod and tripod experts fail
+  // from such hands; coffee_d0's lid sets 0.5 (docs/reset.md).
   double hand_start_prob = 0.0;
   // Where stage 4 puts the error group: "random" (anywhere valid on the table, any yaw) or
   // "task_range" (the anchor within the task's own placement range for it: for a group anchored
-  // by an object the robot does not move, such as the coffee machine).
+  // by an object the robot does not move, such as the coffee machine, or an object that should
+  // come back where the task puts it, such as the coffee pod).
   std::string group_placement = "random";
 };
 
