@@ -92,7 +92,7 @@ add_library(flare_metrics STATIC services/common/metrics.cc)
 target_link_libraries(flare_metrics PUBLIC prometheus-cpp::pull prometheus-cpp::core absl::status absl::statusor absl::strings)
 
 # The core <-> wire mappings every service shares (statuses, fault kinds).
-add_library(flare_wire STATIC services/common/status_map.cc services/common/fault_proto.cc)
+add_library(flare_wire STATIC services/common/status_map.cc services/common/fault_proto.cc services/common/pose_proto.cc)
 target_link_libraries(flare_wire PUBLIC flare_proto flare_common absl::status absl::statusor absl::strings)
 
 add_library(flare_sim_service STATIC services/sim/sim_service.cc)

@@ -421,8 +421,6 @@ TEST(ResetExpert, CoffeeLidIsOpened) { ExpectExpertResets("coffee_d0", "coffee_m
 TEST(ResetExpert, TripodIsStoodUp) { ExpectExpertResets("threading_d0", "tripod", 0); }
 TEST(ResetExpert, CoffeeLidIsOpenedFromTheFailuresHand) { ExpectExpertResets("coffee_d0", "coffee_machine_lid", 0, 1.0); }
 
-// A lying pod is turned short of upright and let go the moment its lower edge touches the table
-// (pressing it on toward the lowering target twisted it past its tipping angle).
 // A lying pod is turned short of upright and lowered; the lowering ends the moment its lower edge
 // touches the table (pressing it on toward the target twisted it past its tipping angle).
 TEST(ResetExpert, CoffeePodIsLetGoAsItTouchesTheTable) {
@@ -454,6 +452,38 @@ TEST(ResetExpert, CoffeePodIsLetGoAsItTouchesTheTable) {
     touched_lowerings += touching_steps > 0;
   }
   EXPECT_GE(touched_lowerings, 3);
+}
+
+// The pod skill (hand_clear_m 0.2) is done only once the hand has backed away and risen: the same
+// episode without that height ends earlier, with the hand still low beside the pod.
+TEST(ResetSkillSuccess, ThePodSkillEndsWithTheHandWithdrawn) {
+  const sim::TaskSpec spec = Task("coffee_d0");
+  auto assets = SyntheticAssets(spec, "coffee_pod", 4, TestDir());
+  ASSERT_FALSE(assets.empty());
+  auto first_success = [&](double hand_clear_m, double* eef_height_m) {
+    auto reset_spec = sim::MakeResetTaskSpec(spec, "coffee_pod", assets);
+    EXPECT_TRUE(reset_spec.ok()) << reset_spec.status();
+    for (auto& s : reset_spec->reset_skills) s.hand_clear_m = hand_clear_m;
+    auto env = sim::Env::Create(*reset_spec);
+    EXPECT_TRUE(env.ok()) << env.status();
+    EXPECT_TRUE((*env)->Reset(0).ok());
+    auto expert = sim::ScriptedExpert::Create(*reset_spec, 0);
+    EXPECT_TRUE(expert.ok()) << expert.status();
+    for (int t = 0; t < reset_spec->horizon_steps; ++t) {
+      EXPECT_TRUE((*env)->Step((*expert)->Act(**env)).ok());
+      if ((*env)->Success()) {
+        *eef_height_m = (*env)->EefPose_W().p.z() - sim::kTableTop_m;
+        return t;
+      }
+    }
+    return -1;
+  };
+  double withdrawn_m = 0, scene_only_m = 0;
+  const int withdrawn = first_success(0.2, &withdrawn_m), scene_only = first_success(0.0, &scene_only_m);
+  ASSERT_GT(scene_only, 0);
+  ASSERT_GT(withdrawn, scene_only);
+  EXPECT_GE(withdrawn_m, 0.2);
+  EXPECT_LT(scene_only_m, 0.2);
 }
 
 TEST(MinedFailures, MalformedLineNamesLineAndField) {

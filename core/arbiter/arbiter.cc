@@ -100,7 +100,7 @@ class OracleAnalyst final : public Analyst {
                                                      last.step, " carries none"));
     }
     return (*entry)->oracle.VerdictFromPredicates(last.privileged->ood_predicates, last.step, window.active_reset_skill,
-                                                 last.privileged->grasped_objects);
+                                                 last.privileged->grasped_objects, last.privileged->eef_pose_W);
   }
 
  private:

@@ -4,7 +4,9 @@
 #include <chrono>
 
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
+#include "core/sim/model_builder.h"
 
 namespace flare::arbiter {
 namespace {
@@ -38,7 +40,7 @@ absl::StatusOr<OracleTask> OracleTask::Create(const sim::TaskSpec& spec, const P
                                                          ".error_group lacks \"", object, "\", the object it resets"));
         }
       }
-      t.skills_.push_back({object, skill.ood_predicates});
+      t.skills_.push_back({object, skill.ood_predicates, skill.hand_clear_m});
     }
   }
   for (const sim::ResetSkill& skill : spec.reset_skills) {
@@ -81,7 +83,8 @@ OracleTask::Decision OracleTask::Decide(const std::map<std::string, bool>& predi
 
 Verdict OracleTask::VerdictFromPredicates(const std::map<std::string, bool>& predicates, int step,
                                           const std::string& active_reset_skill,
-                                          const std::vector<std::string>& grasped_objects) const {
+                                          const std::vector<std::string>& grasped_objects,
+                                          const std::optional<Pose>& eef_pose_W) const {
   const double start = NowMs();
   const Decision d = Decide(predicates);
   Verdict v;
@@ -137,6 +140,21 @@ Verdict OracleTask::VerdictFromPredicates(const std::map<std::string, bool>& pre
     reset(d.reset_object, absl::StrCat("oracle (privileged state): ", absl::StrJoin(d.true_predicates, ", "),
                                        " -> reset ", d.reset_object));
   }
+  // A reset done by the scene is not handed back while the hand is still down at the object, for
+  // skills that must withdraw (ResetSkill::hand_clear_m).
+  const auto active = std::find_if(skills_.begin(), skills_.end(),
+                                   [&](const Skill& skill) { return skill.object == active_reset_skill; });
+  if (v.scene_valid && active != skills_.end() && active->hand_clear_m > 0 && eef_pose_W.has_value()) {
+    const double height_m = eef_pose_W->p.z() - sim::kTableTop_m;
+    if (height_m < active->hand_clear_m) {
+      v.scene_valid = false;
+      v.option.clear();
+      reset(active_reset_skill,
+            absl::StrFormat("oracle (privileged state): the %s is restored but the hand is %.2f m above the table, "
+                            "under the %.2f m it withdraws to; its reset goes on",
+                            active_reset_skill, height_m, active->hand_clear_m));
+    }
+  }
   v.latency_ms = NowMs() - start;
   return v;
 }
@@ -147,7 +165,7 @@ Verdict OracleTask::VerdictFromEnv(const sim::Env& env, const std::string& activ
   for (const std::string& o : env.ObjectNames()) {
     if (env.IsGrasping(o)) grasped.push_back(o);
   }
-  Verdict v = VerdictFromPredicates(env.OodPredicates(), env.step_count(), active_reset_skill, grasped);
+  Verdict v = VerdictFromPredicates(env.OodPredicates(), env.step_count(), active_reset_skill, grasped, env.EefPose_W());
   v.latency_ms = NowMs() - start;
   return v;
 }

@@ -10,6 +10,7 @@
 #pragma once
 
 #include <map>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -40,10 +41,13 @@ class OracleTask {
   // A verdict for the current scene. During a reset (`active_reset_skill` set) the scene counts as
   // valid once that skill's own predicates no longer hold, even if another skill's still do, and
   // the hand has let go of the skill's object (`grasped_objects`): a toppled pod picked up is no
-  // longer "toppled", but it is not yet standing either.
+  // longer "toppled", but it is not yet standing either. For a skill with a hand_clear_m, a reset
+  // the scene has finished goes on while the grip site (`eef_pose_W`, when known) is below that
+  // height above the table: the hand withdraws before the task takes over.
   Verdict VerdictFromPredicates(const std::map<std::string, bool>& ood_predicates, int step,
                                 const std::string& active_reset_skill = "",
-                                const std::vector<std::string>& grasped_objects = {}) const;
+                                const std::vector<std::string>& grasped_objects = {},
+                                const std::optional<Pose>& eef_pose_W = std::nullopt) const;
   // Reads the predicates from the env (cheap enough for every control step; see docs/benchmarks.md).
   Verdict VerdictFromEnv(const sim::Env& env, const std::string& active_reset_skill = "") const;
 
@@ -67,6 +71,7 @@ class OracleTask {
   struct Skill {
     std::string object;
     std::vector<std::string> predicates;
+    double hand_clear_m = 0;  // sim::ResetSkill::hand_clear_m
   };
   std::string task_id_;
   std::vector<Skill> skills_;  // in reset_order

@@ -37,6 +37,7 @@ struct PrivilegedSnapshot {
   std::map<std::string, int> subtask_signals;
   std::vector<std::string> grasped_objects;
   bool success = false;
+  std::optional<Pose> eef_pose_W;  // the grip site, when the frame carries it
 };
 
 // One camera image: raw RGB, or already JPEG-encoded bytes (then `rgb` is empty).

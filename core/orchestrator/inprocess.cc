@@ -42,6 +42,7 @@ absl::StatusOr<MonitorFrame> FrameFromEnv(const sim::Env& env, bool with_images,
   MonitorFrame f;
   f.step = env.step_count();
   f.ood_predicates = env.OodPredicates();
+  f.eef_pose_W = env.EefPose_W();
   for (const std::string& o : env.ObjectNames()) {
     f.object_poses_W[o] = env.ObjectPose_W(o);
     if (env.IsGrasping(o)) f.grasped_objects.push_back(o);

@@ -5,6 +5,7 @@
 
 #include <cstdint>
 #include <map>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -20,6 +21,7 @@ struct MonitorFrame {
   std::map<std::string, bool> ood_predicates;  // e.g. "pod_toppled" (ground truth; the oracle's input)
   std::map<std::string, Pose> object_poses_W;
   std::vector<std::string> grasped_objects;  // held between both finger pads (the oracle's input too)
+  std::optional<Pose> eef_pose_W;            // the grip site (the oracle's too: has the hand withdrawn?)
 };
 
 struct SimStepOut {

@@ -29,7 +29,7 @@ absl::StatusOr<MonitorVerdict> OracleMonitor::Judge(const MonitorQuery& query) {
   if (!entry.ok()) return entry.status();
   const arbiter::Verdict v = (*entry)->oracle.VerdictFromPredicates(query.frame.ood_predicates, query.frame.step,
                                                                      query.resetting ? query.reset_object : "",
-                                                                     query.frame.grasped_objects);
+                                                                     query.frame.grasped_objects, query.frame.eef_pose_W);
   MonitorVerdict out;
   out.confidence = v.confidence;
   out.rationale = absl::StrCat("[oracle] ", v.rationale);

@@ -344,7 +344,8 @@ absl::Status Env::Reset(uint64_t seed) {
       bool failing = skill == nullptr || skill->ood_predicates.empty();
       for (const auto& p : skill ? skill->ood_predicates : std::vector<std::string>{})
         failing = failing || (preds.count(p) && preds.at(p));
-      return failing && !ResetSkillSuccess();
+      // The object's condition alone: a restored object is no failure wherever the hand is.
+      return failing && !flare::sim::ResetSkillSuccess(s.spec.kind, s.spec.reset_skill, s);
     };
     for (int draw = 0; draw < 20; ++draw) {
       const FailureAsset& asset = s.spec.failure_assets[rng() % s.spec.failure_assets.size()];
@@ -712,6 +713,8 @@ bool Env::Success() const {
 }
 bool Env::ResetSkillSuccess() const {
   if (impl_->spec.reset_skill.empty()) return false;
+  const ResetSkill* skill = FindResetSkill(impl_->spec, impl_->spec.reset_skill);
+  if (skill != nullptr && skill->hand_clear_m > 0 && EefPose_W().p.z() - kTableTop_m < skill->hand_clear_m) return false;
   return flare::sim::ResetSkillSuccess(impl_->spec.kind, impl_->spec.reset_skill, *impl_);
 }
 std::map<std::string, int> Env::SubtaskSignals() const {

@@ -92,7 +92,8 @@ class Env {
   // rejection and the height of its frame above the table when resting upright.
   double HorizontalRadius_m(const std::string& object) const;
   double RestHeight_m(const std::string& object) const;
-  // The condition of the spec's reset skill (false on a task's own environment).
+  // The condition of the spec's reset skill, with the hand above its hand_clear_m when that is set
+  // (false on a task's own environment).
   bool ResetSkillSuccess() const;
 
   const TaskSpec& spec() const;

@@ -43,7 +43,8 @@ bool InReach_W(const Eigen::Vector3d& p_W);
 //   piece_1             the T-block stands upright on the table clear of the base, within reach, not held;
 //   piece_2             the U-block stands upright on the table touching neither the base nor the
 //                       T-block, within reach, not held.
-// False for a skill the kind does not have.
+// False for a skill the kind does not have. Env::ResetSkillSuccess adds the skill's
+// hand_clear_m (the hand withdrawn), which is a property of the skill's config, not of the object.
 bool ResetSkillSuccess(TaskKind kind, const std::string& skill, const SceneQuery& scene);
 // Termination signals of a reset skill's subtasks: "grasp" (its anchor is held).
 std::map<std::string, int> ResetSkillSubtaskSignals(const TaskSpec& spec, const SceneQuery& scene);

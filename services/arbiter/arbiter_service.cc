@@ -12,6 +12,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
 #include "absl/time/clock.h"
+#include "services/common/pose_proto.h"
 #include "services/common/status_map.h"
 
 namespace flare::services {
@@ -67,6 +68,7 @@ absl::StatusOr<arbiter::Frame> FrameFromProto(const v1::EpisodeFrame& in) {
     for (const auto& [k, v] : in.privileged().ood_predicates()) p.ood_predicates[k] = v;
     for (const auto& [k, v] : in.privileged().subtask_signals()) p.subtask_signals[k] = v;
     p.grasped_objects.assign(in.privileged().grasped_objects().begin(), in.privileged().grasped_objects().end());
+    if (in.privileged().has_eef_pose_world()) p.eef_pose_W = PoseFromProto(in.privileged().eef_pose_world());
     p.success = in.privileged().success();
     f.privileged = std::move(p);
   }

@@ -10,12 +10,15 @@
 #include "flare/v1/policy.grpc.pb.h"
 #include "flare/v1/sim.grpc.pb.h"
 #include "services/common/fault_proto.h"
+#include "services/common/pose_proto.h"
 #include "services/common/status_map.h"
 
 namespace flare::orch {
 namespace {
 
 using services::FromGrpcStatus;
+using services::PoseFromProto;
+using services::PoseToProto;
 
 std::chrono::system_clock::time_point After(double s) {
   return std::chrono::system_clock::now() + std::chrono::microseconds(static_cast<int64_t>(s * 1e6));
@@ -55,13 +58,6 @@ void ObservationFromProto(const v1::Observation& p, sim::Observation* o) {
   for (const auto& [k, v] : p.low_dim()) o->low_dim[k].assign(v.values().begin(), v.values().end());
   o->images.clear();
   for (const v1::NamedImage& named : p.images()) o->images[named.name()] = ImageFromProto(named.image());
-}
-
-Pose PoseFromProto(const v1::Pose& p) {
-  Pose out;
-  out.p = Eigen::Vector3d(p.position_m().x_m(), p.position_m().y_m(), p.position_m().z_m());
-  out.q = Eigen::Quaterniond(p.orientation_wxyz().w(), p.orientation_wxyz().x(), p.orientation_wxyz().y(), p.orientation_wxyz().z());
-  return out;
 }
 
 class GrpcSim : public SimLink {
@@ -156,6 +152,7 @@ class GrpcSim : public SimLink {
     for (const auto& [k, v] : resp.state().ood_predicates()) f.ood_predicates[k] = v;
     for (const auto& [k, v] : resp.state().object_poses_world()) f.object_poses_W[k] = PoseFromProto(v);
     f.grasped_objects.assign(resp.state().grasped_objects().begin(), resp.state().grasped_objects().end());
+    if (resp.state().has_eef_pose_world()) f.eef_pose_W = PoseFromProto(resp.state().eef_pose_world());
     if (with_images) {
       for (const char* cam : {"agentview", "robot0_eye_in_hand"}) {
         absl::StatusOr<sim::Image> img = Render(cam, opts_.image_px, opts_.image_px);
@@ -316,6 +313,7 @@ class GrpcMonitor : public MonitorLink {
     ps->set_step(q.frame.step);
     for (const auto& [k, v] : q.frame.ood_predicates) (*ps->mutable_ood_predicates())[k] = v;
     for (const std::string& o : q.frame.grasped_objects) ps->add_grasped_objects(o);
+    if (q.frame.eef_pose_W.has_value()) PoseToProto(*q.frame.eef_pose_W, ps->mutable_eef_pose_world());
     for (const auto& [name, img] : q.frame.images) {
       v1::NamedImage* ni = f->add_images();
       ni->set_name(name + "_image");

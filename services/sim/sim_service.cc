@@ -15,6 +15,7 @@
 #include "core/sim/env.h"
 #include "core/sim/types.h"
 #include "services/common/fault_proto.h"
+#include "services/common/pose_proto.h"
 #include "services/common/status_map.h"
 
 namespace flare::services {
@@ -90,18 +91,6 @@ absl::StatusOr<std::vector<double>> StateFromProto(const v1::SimState& proto) {
 }
 
 // ---- core -> wire --------------------------------------------------------------------------
-
-void PoseToProto(const Pose& pose, v1::Pose* proto) {
-  v1::Vector3* p = proto->mutable_position_m();
-  p->set_x_m(pose.p.x());
-  p->set_y_m(pose.p.y());
-  p->set_z_m(pose.p.z());
-  v1::Quaternion* q = proto->mutable_orientation_wxyz();
-  q->set_w(pose.q.w());
-  q->set_x(pose.q.x());
-  q->set_y(pose.q.y());
-  q->set_z(pose.q.z());
-}
 
 void ImageToProto(const sim::Image& image, v1::Image* proto) {
   proto->set_width_px(image.width_px);
