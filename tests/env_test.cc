@@ -61,6 +61,43 @@ TEST(EnvTest, TheCoffeeLidsFrontEdgeIsObservedWhereItsHingeAngleSaysItIs) {
   EXPECT_EQ(obs.low_dim.at("coffee_lid_quat").size(), 4u);
 }
 
+// Writes an object's free-joint pose into the flat state (found by its current position).
+void SetObjectPose(Env& env, const std::string& object, const Pose& X) {
+  std::vector<double> flat = env.GetFlatState();
+  const Pose now = env.ObjectPose_W(object);
+  for (int i = 1; i + 6 < 1 + env.nq(); ++i) {
+    if (flat[i] == now.p.x() && flat[i + 1] == now.p.y() && flat[i + 2] == now.p.z()) {
+      const Eigen::Quaterniond q = X.q.normalized();
+      for (int k = 0; k < 7; ++k) flat[i + k] = std::vector<double>{X.p.x(), X.p.y(), X.p.z(), q.w(), q.x(), q.y(), q.z()}[k];
+      ASSERT_TRUE(env.SetFlatState(flat).ok());
+      return;
+    }
+  }
+  FAIL() << object << " not found in the flat state";
+}
+
+// The pod is alike end to end: standing on its top it is observed the right way up; lying, as it is.
+TEST(EnvTest, APodStandingOnItsTopIsObservedTheRightWayUp) {
+  auto env = MakeEnv("coffee_d0");
+  ASSERT_TRUE(env->Reset(3).ok());
+  const Pose upright = env->ObjectPose_W("coffee_pod");
+  auto observed_q = [&] {
+    const std::vector<double> q = env->Observe(false).low_dim.at("coffee_pod_quat");  // x, y, z, w
+    return Eigen::Quaterniond(q[3], q[0], q[1], q[2]);
+  };
+  ASSERT_LT(AngleBetween(observed_q(), upright.q), 1e-6);
+  const auto turned = [&](double angle_rad) {
+    return Pose{upright.p, upright.q * Eigen::Quaterniond(Eigen::AngleAxisd(angle_rad, Eigen::Vector3d::UnitX()))};
+  };
+  SetObjectPose(*env, "coffee_pod", turned(M_PI - 0.2));  // on its top, 11 degrees off
+  EXPECT_GT(AngleBetween(env->ObjectPose_W("coffee_pod").q, upright.q), 2.9);  // the true pose is unchanged
+  EXPECT_LT(AngleBetween(observed_q(), turned(-0.2).q), 1e-6);
+  const std::vector<double> slot = env->Observe(false).low_dim.at("object");  // the pod's slot: the second
+  EXPECT_LT(AngleBetween(Eigen::Quaterniond(slot[13], slot[10], slot[11], slot[12]), turned(-0.2).q), 1e-6);
+  SetObjectPose(*env, "coffee_pod", turned(M_PI / 2 + 0.3));  // lying, a little past level
+  EXPECT_LT(AngleBetween(observed_q(), turned(M_PI / 2 + 0.3).q), 1e-6);
+}
+
 TEST(EnvTest, RejectsNanActionNamingTheComponent) {
   auto env = MakeEnv("stack_d0");
   Action a = kHold;

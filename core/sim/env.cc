@@ -514,7 +514,14 @@ Observation Env::Observe(bool with_images) const {
   o.low_dim["robot0_joint_vel"] = qd;
   std::vector<double> all;
   for (const auto& obj : s.built.objects) {
-    const Pose X = s.ObjectPose_W(obj.name);
+    Pose X = s.ObjectPose_W(obj.name);
+    // An object alike end to end, within 25 degrees of standing on its top, is reported turned over
+    // about its own x axis: a pod the pod reset stood on its top looks to the task's policy as every
+    // pod of its data did (its raw quaternion was far outside their statistics). Lying or tilted
+    // less, as the pod reset turns it, it is reported as it is.
+    if (obj.ends_alike && (X.q * Eigen::Vector3d::UnitZ()).z() < -std::cos(25 * M_PI / 180)) {
+      X.q = (X.q * Eigen::Quaterniond(Eigen::AngleAxisd(M_PI, Eigen::Vector3d::UnitX()))).normalized();
+    }
     o.low_dim[obj.name + "_pos"] = {X.p.x(), X.p.y(), X.p.z()};
     o.low_dim[obj.name + "_quat"] = xyzw(X.q);
     all.insert(all.end(), {X.p.x(), X.p.y(), X.p.z(), X.q.x(), X.q.y(), X.q.z(), X.q.w()});

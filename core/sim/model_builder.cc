@@ -304,7 +304,7 @@ BuiltModel BuildModel(const TaskSpec& spec) {
       break;
     case TaskKind::kCoffee:
       xml << CoffeeXml();
-      out.objects = {{"coffee_machine", 0.13, 0.0}, {"coffee_pod", kCoffeePodRadius_m, kCoffeePodHalfHeight_m}};
+      out.objects = {{"coffee_machine", 0.13, 0.0}, {"coffee_pod", kCoffeePodRadius_m, kCoffeePodHalfHeight_m, true}};
       break;
     case TaskKind::kThreading:
       xml << ThreadingXml();

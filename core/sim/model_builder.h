@@ -14,6 +14,9 @@ struct ObjectInfo {
   std::string name;             // body name, also the object's name in observations
   double horizontal_radius_m;   // for placement rejection
   double rest_height_m;         // height of the body frame above the table top when resting upright
+  // Alike end to end (the pod, a plain prism): standing on its top it is observed the right way up
+  // (Env::Observe), as a camera would see it; its true pose (Env::ObjectPose_W) is unchanged.
+  bool ends_alike = false;
 };
 
 struct BuiltModel {

@@ -2,7 +2,7 @@
 // the mode, the adapter, the coffee lid's angle and the hand's position relative to the machine;
 // then the episode's first reset replayed outside the loop by a PolicyRunner (as `flare rollout`
 // runs it), from the state the skill took over in and from the state one control step later.
-//   flare_loop_probe TASK MODEL_DIR SEED [HORIZON] [EVERY]
+//   flare_loop_probe TASK MODEL_DIR SEED [HORIZON] [EVERY] [TOPPLE_STEP OBJECT [RESET_BUDGET]]
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
@@ -13,11 +13,12 @@
 #include "core/orchestrator/local_links.h"
 #include "core/policy/policy.h"
 #include "core/policy/runner.h"
+#include "core/sim/task_logic.h"
 #include "core/sim/task_spec.h"
 
 int main(int argc, char** argv) {
   using namespace flare;
-  if (argc < 4) return std::fprintf(stderr, "usage: %s TASK MODEL_DIR SEED [HORIZON] [EVERY] [TOPPLE_STEP OBJECT]\n", argv[0]), 2;
+  if (argc < 4) return std::fprintf(stderr, "usage: %s TASK MODEL_DIR SEED [HORIZON] [EVERY] [TOPPLE_STEP OBJECT [RESET_BUDGET]]\n", argv[0]), 2;
   const std::string task_id = argv[1];
   auto task = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), task_id);
   if (!task.ok()) return std::fprintf(stderr, "%s\n", task.status().ToString().c_str()), 1;
@@ -48,6 +49,7 @@ int main(int argc, char** argv) {
   }
   orch::RunnerOptions options;
   options.monitor_lockstep = true;
+  if (argc > 8) options.reset_budget_steps = std::atoi(argv[8]);  // as `flare eval --reset-budget`
   std::vector<double> takeover_state, one_step_later, previous_state;
   std::string reset_adapter;
   auto out = orch::RunEpisode(spec, *task, sim, link, &monitor, options, [&](const orch::StepInfo& info) {
@@ -62,9 +64,14 @@ int main(int argc, char** argv) {
     const sim::Env* env = sim.env();
     const Pose X_WM = env->ObjectPose_W(task->placement.empty() ? "" : task->placement[0].object);
     const Eigen::Vector3d e_M = X_WM.q.inverse() * (env->EefPose_W().p - X_WM.p);
-    std::printf("%4d %-8s %-40s lid %5.1f deg  hand_M (%.3f %.3f %.3f) grip %.3f\n", info.step,
-                orch::ModeName(info.mode), info.adapter_id.c_str(), env->LidAngle_rad() * 180 / M_PI, e_M.x(),
-                e_M.y(), e_M.z(), env->GripperOpening_m());
+    // The first subtask's object (the pod, the cube) relative to the hand, in world axes, and its tilt.
+    const std::string obj = task->subtasks.empty() ? "" : task->subtasks[0].object;
+    const Pose X_WO = env->ObjectPose_W(obj);
+    const Eigen::Vector3d o_E = X_WO.p - env->EefPose_W().p;
+    std::printf("%4d %-8s %-32s lid %5.1f  hand_M (%.3f %.3f %.3f) grip %.3f  %s-hand (%.3f %.3f %.3f) tilt %4.0f\n",
+                info.step, orch::ModeName(info.mode), info.adapter_id.c_str(), env->LidAngle_rad() * 180 / M_PI,
+                e_M.x(), e_M.y(), e_M.z(), env->GripperOpening_m(), obj.c_str(), o_E.x(), o_E.y(), o_E.z(),
+                sim::TiltFromUp_rad(X_WO) * 180 / M_PI);
   });
   if (!out.ok()) return std::fprintf(stderr, "%s\n", out.status().ToString().c_str()), 1;
   std::printf("success %d, steps %d, resets %d started, %d succeeded\n", out->success, out->steps, out->resets_started,
