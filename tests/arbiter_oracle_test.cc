@@ -209,18 +209,24 @@ TEST_F(OracleTest, AResetIsNotDoneWhileTheHandHoldsItsObject) {
 TEST_F(OracleTest, APodResetIsNotDoneUntilTheHandHasWithdrawn) {
   const OracleTask& oracle = Entry("coffee_d0").oracle;  // the pod skill's hand_clear_m: 0.2
   const std::map<std::string, bool> pod_restored = {{"pod_toppled", false}, {"pod_jammed", false}};
-  auto hand_at = [](double height_m) { return Pose{Eigen::Vector3d(0.0, 0.1, sim::kTableTop_m + height_m), Eigen::Quaterniond::Identity()}; };
-  const Verdict low = oracle.VerdictFromPredicates(pod_restored, 80, "coffee_pod", {}, hand_at(0.05));
+  const Eigen::Quaterniond down(Eigen::AngleAxisd(M_PI, Eigen::Vector3d::UnitX()));  // the hand's z axis down
+  auto hand_at = [&](double height_m, const Eigen::Quaterniond& q) {
+    return Pose{Eigen::Vector3d(0.0, 0.1, sim::kTableTop_m + height_m), q};
+  };
+  const Verdict low = oracle.VerdictFromPredicates(pod_restored, 80, "coffee_pod", {}, hand_at(0.05, down));
   EXPECT_FALSE(low.scene_valid);
   EXPECT_EQ(low.reset_skill, "coffee_pod");
   EXPECT_FALSE(low.option.empty());
-  EXPECT_THAT(low.rationale, HasSubstr("the hand is 0.05 m above the table, under the 0.20 m"));
-  EXPECT_TRUE(oracle.VerdictFromPredicates(pod_restored, 95, "coffee_pod", {}, hand_at(0.21)).scene_valid);
+  EXPECT_THAT(low.rationale, HasSubstr("the hand (0.05 m above the table) has not withdrawn to 0.20 m pointing down"));
+  // High enough but pointing sideways (as the pod's turn leaves it): not yet.
+  const Eigen::Quaterniond sideways(Eigen::AngleAxisd(M_PI / 2, Eigen::Vector3d::UnitX()));
+  EXPECT_FALSE(oracle.VerdictFromPredicates(pod_restored, 90, "coffee_pod", {}, hand_at(0.25, sideways)).scene_valid);
+  EXPECT_TRUE(oracle.VerdictFromPredicates(pod_restored, 95, "coffee_pod", {}, hand_at(0.21, down)).scene_valid);
   // Without the hand's pose the scene decides; the lid's skill has no such height; nor has the task.
   EXPECT_TRUE(oracle.VerdictFromPredicates(pod_restored, 80, "coffee_pod").scene_valid);
   const std::map<std::string, bool> lid_opened = {{"lid_closed_on_unseated_pod", false}};
-  EXPECT_TRUE(oracle.VerdictFromPredicates(lid_opened, 80, "coffee_machine_lid", {}, hand_at(0.05)).scene_valid);
-  EXPECT_TRUE(oracle.VerdictFromPredicates(pod_restored, 80, "", {}, hand_at(0.05)).scene_valid);
+  EXPECT_TRUE(oracle.VerdictFromPredicates(lid_opened, 80, "coffee_machine_lid", {}, hand_at(0.05, down)).scene_valid);
+  EXPECT_TRUE(oracle.VerdictFromPredicates(pod_restored, 80, "", {}, hand_at(0.05, down)).scene_valid);
 }
 
 TEST_F(OracleTest, StackThreeScenes) {

@@ -454,13 +454,13 @@ TEST(ResetExpert, CoffeePodIsLetGoAsItTouchesTheTable) {
   EXPECT_GE(touched_lowerings, 3);
 }
 
-// The pod skill (hand_clear_m 0.2) is done only once the hand has backed away and risen: the same
-// episode without that height ends earlier, with the hand still low beside the pod.
+// The pod skill (hand_clear_m 0.2) is done only once the hand has backed away, risen and turned to
+// point down: the same episode without that rule ends earlier, with the hand still low beside the pod.
 TEST(ResetSkillSuccess, ThePodSkillEndsWithTheHandWithdrawn) {
   const sim::TaskSpec spec = Task("coffee_d0");
   auto assets = SyntheticAssets(spec, "coffee_pod", 4, TestDir());
   ASSERT_FALSE(assets.empty());
-  auto first_success = [&](double hand_clear_m, double* eef_height_m) {
+  auto first_success = [&](double hand_clear_m, double* eef_height_m, bool* pointing_down) {
     auto reset_spec = sim::MakeResetTaskSpec(spec, "coffee_pod", assets);
     EXPECT_TRUE(reset_spec.ok()) << reset_spec.status();
     for (auto& s : reset_spec->reset_skills) s.hand_clear_m = hand_clear_m;
@@ -473,17 +473,22 @@ TEST(ResetSkillSuccess, ThePodSkillEndsWithTheHandWithdrawn) {
       EXPECT_TRUE((*env)->Step((*expert)->Act(**env)).ok());
       if ((*env)->Success()) {
         *eef_height_m = (*env)->EefPose_W().p.z() - sim::kTableTop_m;
+        *pointing_down = sim::HandWithdrawn((*env)->EefPose_W(), 0.0);
         return t;
       }
     }
     return -1;
   };
   double withdrawn_m = 0, scene_only_m = 0;
-  const int withdrawn = first_success(0.2, &withdrawn_m), scene_only = first_success(0.0, &scene_only_m);
+  bool withdrawn_down = false, scene_only_down = false;
+  const int withdrawn = first_success(0.2, &withdrawn_m, &withdrawn_down);
+  const int scene_only = first_success(0.0, &scene_only_m, &scene_only_down);
   ASSERT_GT(scene_only, 0);
   ASSERT_GT(withdrawn, scene_only);
   EXPECT_GE(withdrawn_m, 0.2);
+  EXPECT_TRUE(withdrawn_down);
   EXPECT_LT(scene_only_m, 0.2);
+  EXPECT_FALSE(scene_only_down);  // the lying pod's turn leaves the hand pointing sideways
 }
 
 TEST(MinedFailures, MalformedLineNamesLineAndField) {

@@ -7,6 +7,7 @@
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
 #include "core/sim/model_builder.h"
+#include "core/sim/task_logic.h"
 
 namespace flare::arbiter {
 namespace {
@@ -145,14 +146,13 @@ Verdict OracleTask::VerdictFromPredicates(const std::map<std::string, bool>& pre
   const auto active = std::find_if(skills_.begin(), skills_.end(),
                                    [&](const Skill& skill) { return skill.object == active_reset_skill; });
   if (v.scene_valid && active != skills_.end() && active->hand_clear_m > 0 && eef_pose_W.has_value()) {
-    const double height_m = eef_pose_W->p.z() - sim::kTableTop_m;
-    if (height_m < active->hand_clear_m) {
+    if (!sim::HandWithdrawn(*eef_pose_W, active->hand_clear_m)) {
       v.scene_valid = false;
       v.option.clear();
       reset(active_reset_skill,
-            absl::StrFormat("oracle (privileged state): the %s is restored but the hand is %.2f m above the table, "
-                            "under the %.2f m it withdraws to; its reset goes on",
-                            active_reset_skill, height_m, active->hand_clear_m));
+            absl::StrFormat("oracle (privileged state): the %s is restored but the hand (%.2f m above the table) has "
+                            "not withdrawn to %.2f m pointing down; its reset goes on",
+                            active_reset_skill, eef_pose_W->p.z() - sim::kTableTop_m, active->hand_clear_m));
     }
   }
   v.latency_ms = NowMs() - start;

@@ -43,7 +43,8 @@ class OracleTask {
   // the hand has let go of the skill's object (`grasped_objects`): a toppled pod picked up is no
   // longer "toppled", but it is not yet standing either. For a skill with a hand_clear_m, a reset
   // the scene has finished goes on while the grip site (`eef_pose_W`, when known) is below that
-  // height above the table: the hand withdraws before the task takes over.
+  // height above the table or not pointing down (sim::HandWithdrawn): the hand withdraws before
+  // the task takes over.
   Verdict VerdictFromPredicates(const std::map<std::string, bool>& ood_predicates, int step,
                                 const std::string& active_reset_skill = "",
                                 const std::vector<std::string>& grasped_objects = {},

@@ -721,7 +721,7 @@ bool Env::Success() const {
 bool Env::ResetSkillSuccess() const {
   if (impl_->spec.reset_skill.empty()) return false;
   const ResetSkill* skill = FindResetSkill(impl_->spec, impl_->spec.reset_skill);
-  if (skill != nullptr && skill->hand_clear_m > 0 && EefPose_W().p.z() - kTableTop_m < skill->hand_clear_m) return false;
+  if (skill != nullptr && skill->hand_clear_m > 0 && !HandWithdrawn(EefPose_W(), skill->hand_clear_m)) return false;
   return flare::sim::ResetSkillSuccess(impl_->spec.kind, impl_->spec.reset_skill, *impl_);
 }
 std::map<std::string, int> Env::SubtaskSignals() const {

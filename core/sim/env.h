@@ -92,7 +92,7 @@ class Env {
   // rejection and the height of its frame above the table when resting upright.
   double HorizontalRadius_m(const std::string& object) const;
   double RestHeight_m(const std::string& object) const;
-  // The condition of the spec's reset skill, with the hand above its hand_clear_m when that is set
+  // The condition of the spec's reset skill, with the hand withdrawn (HandWithdrawn) when the skill sets hand_clear_m
   // (false on a task's own environment).
   bool ResetSkillSuccess() const;
 

@@ -196,13 +196,17 @@ std::vector<Phase> ReorientPlan(const ReorientSkill& sk, const Style& st) {
   // Back away along the hand's axis, then up.
   plan.push_back({"back_off", [=](const Env&) { return offset_along_hand(memo->hold_W, 0.06); }, st.open, 0.01, 0.2, 0,
                   30});
+  // Up, turning the hand to point down again (the shortest turn, so its heading stays): a skill
+  // that must withdraw (ResetSkill::hand_clear_m) hands the task a hand as its demos hold one.
   plan.push_back({"retreat_up",
                   [=](const Env& env) {
                     Pose X = env.EefPose_W();
                     X.p.z() = std::max(X.p.z(), kTableTop_m + 0.25);
+                    const Eigen::Vector3d z_W = X.q * Eigen::Vector3d::UnitZ();
+                    X.q = (Eigen::Quaterniond::FromTwoVectors(z_W, -Eigen::Vector3d::UnitZ()) * X.q).normalized();
                     return X;
                   },
-                  st.open, 0.01, 0.5, 0, 30});
+                  st.open, 0.01, 0.1, 0, 80});
   return plan;
 }
 

@@ -153,6 +153,10 @@ bool ResetSkillSuccess(TaskKind kind, const std::string& skill, const SceneQuery
   return false;
 }
 
+bool HandWithdrawn(const Pose& X_WE, double hand_clear_m) {
+  return X_WE.p.z() - kTableTop_m >= hand_clear_m && (X_WE.q * Eigen::Vector3d::UnitZ()).z() < -std::cos(25 * kDeg);
+}
+
 std::map<std::string, int> ResetSkillSubtaskSignals(const TaskSpec& spec, const SceneQuery& s) {
   const ResetSkill* skill = FindResetSkill(spec, spec.reset_skill);
   if (skill == nullptr || skill->error_group.empty()) return {};

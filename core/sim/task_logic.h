@@ -46,6 +46,11 @@ bool InReach_W(const Eigen::Vector3d& p_W);
 // False for a skill the kind does not have. Env::ResetSkillSuccess adds the skill's
 // hand_clear_m (the hand withdrawn), which is a property of the skill's config, not of the object.
 bool ResetSkillSuccess(TaskKind kind, const std::string& skill, const SceneQuery& scene);
+// The hand has withdrawn from a reset (ResetSkill::hand_clear_m): the grip site at least
+// `hand_clear_m` above the table and the hand pointing down (its z axis within 25 degrees of
+// straight down), as the task's own demos hold it; a hand left pointing sideways after turning an
+// object is a start the task policy never saw.
+bool HandWithdrawn(const Pose& X_WE, double hand_clear_m);
 // Termination signals of a reset skill's subtasks: "grasp" (its anchor is held).
 std::map<std::string, int> ResetSkillSubtaskSignals(const TaskSpec& spec, const SceneQuery& scene);
 std::map<std::string, int> TaskSubtaskSignals(TaskKind kind, const SceneQuery& scene);

@@ -53,8 +53,9 @@ struct ResetSkill {
   // takes over from that hand, not from home. Off by default: the pod and tripod experts fail
   // from such hands; coffee_d0's lid sets 0.5 (docs/reset.md).
   double hand_start_prob = 0.0;
-  // When > 0, the skill is only done once the grip site is this high above the table (metres) as
-  // well: the hand has withdrawn from the object it restored, so the reset demos (which end when
+  // When > 0, the skill is only done once the grip site is this high above the table (metres) and
+  // the hand points down (sim::HandWithdrawn) as well: the hand has withdrawn from the object it
+  // restored, so the reset demos (which end when
   // the skill's success fires) show the withdrawal, and the oracle hands back to the task only
   // then. A task adapter handed a hand still low beside the object has never seen that start
   // (docs/reset.md). 0: the object's condition alone.
