@@ -39,3 +39,5 @@ set_tests_properties(orchestrator_e2e_py_test PROPERTIES ENVIRONMENT "FLARE_BIN=
 # Developer tool: one closed-loop episode in-process, traced (see its header).
 add_executable(flare_loop_probe tests/tools/loop_probe.cc)
 target_link_libraries(flare_loop_probe PRIVATE flare_orchestrator_local)
+add_executable(flare_handback_probe tests/tools/handback_probe.cc)
+target_link_libraries(flare_handback_probe PRIVATE flare_orchestrator_local)
