@@ -206,27 +206,27 @@ TEST_F(OracleTest, AResetIsNotDoneWhileTheHandHoldsItsObject) {
   EXPECT_TRUE(oracle.VerdictFromPredicates(pod_lifted, 90, "", {"coffee_pod"}).scene_valid);
 }
 
-TEST_F(OracleTest, APodResetIsNotDoneUntilTheHandHasWithdrawn) {
-  const OracleTask& oracle = Entry("coffee_d0").oracle;  // the pod skill's hand_clear_m: 0.2
+TEST_F(OracleTest, APodResetIsNotDoneUntilTheHandIsHome) {
+  const OracleTask& oracle = Entry("coffee_d0").oracle;  // the pod skill's hand_home_tol_m: 0.03
+  const Pose home = MakeEnv("coffee_d0")->HomeEefPose_W();
   const std::map<std::string, bool> pod_restored = {{"pod_toppled", false}, {"pod_jammed", false}};
-  const Eigen::Quaterniond down(Eigen::AngleAxisd(M_PI, Eigen::Vector3d::UnitX()));  // the hand's z axis down
-  auto hand_at = [&](double height_m, const Eigen::Quaterniond& q) {
-    return Pose{Eigen::Vector3d(0.0, 0.1, sim::kTableTop_m + height_m), q};
+  auto moved = [&](const Eigen::Vector3d& d_W, double turn_rad) {
+    return Pose{home.p + d_W, Eigen::Quaterniond(Eigen::AngleAxisd(turn_rad, Eigen::Vector3d::UnitZ())) * home.q};
   };
-  const Verdict low = oracle.VerdictFromPredicates(pod_restored, 80, "coffee_pod", {}, hand_at(0.05, down));
-  EXPECT_FALSE(low.scene_valid);
-  EXPECT_EQ(low.reset_skill, "coffee_pod");
-  EXPECT_FALSE(low.option.empty());
-  EXPECT_THAT(low.rationale, HasSubstr("the hand (0.05 m above the table) has not withdrawn to 0.20 m pointing down"));
-  // High enough but pointing sideways (as the pod's turn leaves it): not yet.
-  const Eigen::Quaterniond sideways(Eigen::AngleAxisd(M_PI / 2, Eigen::Vector3d::UnitX()));
-  EXPECT_FALSE(oracle.VerdictFromPredicates(pod_restored, 90, "coffee_pod", {}, hand_at(0.25, sideways)).scene_valid);
-  EXPECT_TRUE(oracle.VerdictFromPredicates(pod_restored, 95, "coffee_pod", {}, hand_at(0.21, down)).scene_valid);
-  // Without the hand's pose the scene decides; the lid's skill has no such height; nor has the task.
+  const Verdict above_pod = oracle.VerdictFromPredicates(pod_restored, 80, "coffee_pod", {}, moved({0, 0.2, -0.05}, 0));
+  EXPECT_FALSE(above_pod.scene_valid);
+  EXPECT_EQ(above_pod.reset_skill, "coffee_pod");
+  EXPECT_FALSE(above_pod.option.empty());
+  EXPECT_THAT(above_pod.rationale, HasSubstr("the hand is 0.206 m from home (0.030 m allowed)"));
+  // Home but turned 45 degrees: not yet; within 2 cm and 10 degrees: done.
+  EXPECT_FALSE(oracle.VerdictFromPredicates(pod_restored, 90, "coffee_pod", {}, moved({0, 0, 0}, M_PI / 4)).scene_valid);
+  EXPECT_TRUE(oracle.VerdictFromPredicates(pod_restored, 95, "coffee_pod", {}, moved({0.02, 0, 0}, 0.17)).scene_valid);
+  // Without the hand's pose the scene decides; the lid's skill has no such rule; nor has the task.
   EXPECT_TRUE(oracle.VerdictFromPredicates(pod_restored, 80, "coffee_pod").scene_valid);
   const std::map<std::string, bool> lid_opened = {{"lid_closed_on_unseated_pod", false}};
-  EXPECT_TRUE(oracle.VerdictFromPredicates(lid_opened, 80, "coffee_machine_lid", {}, hand_at(0.05, down)).scene_valid);
-  EXPECT_TRUE(oracle.VerdictFromPredicates(pod_restored, 80, "", {}, hand_at(0.05, down)).scene_valid);
+  EXPECT_TRUE(
+      oracle.VerdictFromPredicates(lid_opened, 80, "coffee_machine_lid", {}, moved({0, 0.2, -0.05}, 0)).scene_valid);
+  EXPECT_TRUE(oracle.VerdictFromPredicates(pod_restored, 80, "", {}, moved({0, 0.2, -0.05}, 0)).scene_valid);
 }
 
 TEST_F(OracleTest, StackThreeScenes) {

@@ -454,16 +454,16 @@ TEST(ResetExpert, CoffeePodIsLetGoAsItTouchesTheTable) {
   EXPECT_GE(touched_lowerings, 3);
 }
 
-// The pod skill (hand_clear_m 0.2) is done only once the hand has backed away, risen and turned to
-// point down: the same episode without that rule ends earlier, with the hand still low beside the pod.
-TEST(ResetSkillSuccess, ThePodSkillEndsWithTheHandWithdrawn) {
+// The pod skill (hand_home_tol_m 0.03) is done only once the hand is back home: the same episode
+// without that rule ends earlier, with the hand still out at the pod.
+TEST(ResetSkillSuccess, ThePodSkillEndsWithTheHandHome) {
   const sim::TaskSpec spec = Task("coffee_d0");
   auto assets = SyntheticAssets(spec, "coffee_pod", 4, TestDir());
   ASSERT_FALSE(assets.empty());
-  auto first_success = [&](double hand_clear_m, double* eef_height_m, bool* pointing_down) {
+  auto first_success = [&](double hand_home_tol_m, double* from_home_m) {
     auto reset_spec = sim::MakeResetTaskSpec(spec, "coffee_pod", assets);
     EXPECT_TRUE(reset_spec.ok()) << reset_spec.status();
-    for (auto& s : reset_spec->reset_skills) s.hand_clear_m = hand_clear_m;
+    for (auto& s : reset_spec->reset_skills) s.hand_home_tol_m = hand_home_tol_m;
     auto env = sim::Env::Create(*reset_spec);
     EXPECT_TRUE(env.ok()) << env.status();
     EXPECT_TRUE((*env)->Reset(0).ok());
@@ -472,23 +472,49 @@ TEST(ResetSkillSuccess, ThePodSkillEndsWithTheHandWithdrawn) {
     for (int t = 0; t < reset_spec->horizon_steps; ++t) {
       EXPECT_TRUE((*env)->Step((*expert)->Act(**env)).ok());
       if ((*env)->Success()) {
-        *eef_height_m = (*env)->EefPose_W().p.z() - sim::kTableTop_m;
-        *pointing_down = sim::HandWithdrawn((*env)->EefPose_W(), 0.0);
+        *from_home_m = ((*env)->EefPose_W().p - (*env)->HomeEefPose_W().p).norm();
         return t;
       }
     }
     return -1;
   };
-  double withdrawn_m = 0, scene_only_m = 0;
-  bool withdrawn_down = false, scene_only_down = false;
-  const int withdrawn = first_success(0.2, &withdrawn_m, &withdrawn_down);
-  const int scene_only = first_success(0.0, &scene_only_m, &scene_only_down);
+  double home_m = 1, scene_only_m = 0;
+  const int home = first_success(0.03, &home_m), scene_only = first_success(0.0, &scene_only_m);
   ASSERT_GT(scene_only, 0);
-  ASSERT_GT(withdrawn, scene_only);
-  EXPECT_GE(withdrawn_m, 0.2);
-  EXPECT_TRUE(withdrawn_down);
-  EXPECT_LT(scene_only_m, 0.2);
-  EXPECT_FALSE(scene_only_down);  // the lying pod's turn leaves the hand pointing sideways
+  ASSERT_GT(home, scene_only);
+  EXPECT_LE(home_m, 0.03);
+  EXPECT_GT(scene_only_m, 0.1);
+}
+
+// The pod skill keeps its scenes in the task's range ("task_range"), and its expert sets the pod
+// back inside that range (a second pick from the top once it stands), where the task's policy
+// learned to pick it; it used to land wherever was free nearest, up to 14 cm out.
+TEST(ResetExpert, ATaskRangePodIsSetDownInTheTasksRange) {
+  const sim::TaskSpec spec = Task("coffee_d0");
+  auto assets = SyntheticAssets(spec, "coffee_pod", 4, TestDir());
+  ASSERT_FALSE(assets.empty());
+  auto reset_spec = sim::MakeResetTaskSpec(spec, "coffee_pod", assets);
+  ASSERT_TRUE(reset_spec.ok()) << reset_spec.status();
+  const sim::PlacementRange& range = spec.placement[1];
+  ASSERT_EQ(range.object, "coffee_pod");
+  auto env = sim::Env::Create(*reset_spec);
+  ASSERT_TRUE(env.ok()) << env.status();
+  int successes = 0;
+  for (uint64_t seed = 0; seed < 16 && successes < 3; ++seed) {
+    ASSERT_TRUE((*env)->Reset(seed).ok());
+    auto expert = sim::ScriptedExpert::Create(*reset_spec, seed);
+    ASSERT_TRUE(expert.ok()) << expert.status();
+    auto ep = sim::RunExpertEpisode(**env, **expert);
+    ASSERT_TRUE(ep.ok()) << ep.status();
+    if (!ep->success) continue;
+    ++successes;
+    const Eigen::Vector3d p = (*env)->ObjectPose_W("coffee_pod").p;
+    EXPECT_GT(p.x(), range.x_min_m - 0.03) << "seed " << seed;
+    EXPECT_LT(p.x(), range.x_max_m + 0.03) << "seed " << seed;
+    EXPECT_GT(p.y(), range.y_min_m - 0.03) << "seed " << seed;
+    EXPECT_LT(p.y(), range.y_max_m + 0.03) << "seed " << seed;
+  }
+  EXPECT_GE(successes, 2);
 }
 
 TEST(MinedFailures, MalformedLineNamesLineAndField) {

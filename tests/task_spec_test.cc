@@ -95,22 +95,22 @@ TEST(TaskSpecTest, ReadsAndChecksAResetSkillsHandStartShare) {
   EXPECT_THAT(bad.status().message(), HasSubstr("reset_skills[cubeB].hand_start_prob': must be in [0, 1]"));
 }
 
-TEST(TaskSpecTest, ReadsAndChecksAResetSkillsHandClearance) {
+TEST(TaskSpecTest, ReadsAndChecksAResetSkillsHomeTolerance) {
   std::string text = R"({
   "id": "t", "kind": "stack", "instruction": "stack",
   "placement": [{"object": "cubeA", "x_m": [-0.1, 0.1], "y_m": 0.0, "yaw_rad": [0, 1]}],
   "subtasks": [{"object": "cubeA", "term_signal": "grasp"}, {"object": "cubeB"}],
   "reset_skills": [{"object": "cubeA", "instruction": "reset", "ood_predicates": []},
-                   {"object": "cubeB", "instruction": "reset", "ood_predicates": [], "hand_clear_m": 0.2}]
+                   {"object": "cubeB", "instruction": "reset", "ood_predicates": [], "hand_home_tol_m": 0.03}]
 })";
   auto spec = ParseTaskSpec(text, "t.json");
   ASSERT_TRUE(spec.ok()) << spec.status();
-  EXPECT_DOUBLE_EQ(spec->reset_skills[0].hand_clear_m, 0.0);
-  EXPECT_DOUBLE_EQ(spec->reset_skills[1].hand_clear_m, 0.2);
-  text.replace(text.find("0.2}"), 3, "-0.1");
+  EXPECT_DOUBLE_EQ(spec->reset_skills[0].hand_home_tol_m, 0.0);
+  EXPECT_DOUBLE_EQ(spec->reset_skills[1].hand_home_tol_m, 0.03);
+  text.replace(text.find("0.03}"), 4, "-0.1");
   auto bad = ParseTaskSpec(text, "t.json");
   EXPECT_EQ(bad.status().code(), absl::StatusCode::kInvalidArgument);
-  EXPECT_THAT(bad.status().message(), HasSubstr("reset_skills[cubeB].hand_clear_m': must be in [0, 0.6]"));
+  EXPECT_THAT(bad.status().message(), HasSubstr("reset_skills[cubeB].hand_home_tol_m': must be in [0, 0.2]"));
 }
 
 TEST(TaskSpecTest, ChecksAResetSkillsGroupPlacement) {

@@ -41,7 +41,12 @@ absl::StatusOr<OracleTask> OracleTask::Create(const sim::TaskSpec& spec, const P
                                                          ".error_group lacks \"", object, "\", the object it resets"));
         }
       }
-      t.skills_.push_back({object, skill.ood_predicates, skill.hand_clear_m});
+      t.skills_.push_back({object, skill.ood_predicates, skill.hand_home_tol_m});
+      if (skill.hand_home_tol_m > 0) {
+        absl::StatusOr<std::unique_ptr<sim::Env>> env = sim::Env::Create(spec);
+        if (!env.ok()) return env.status();
+        t.home_eef_W_ = (*env)->HomeEefPose_W();
+      }
     }
   }
   for (const sim::ResetSkill& skill : spec.reset_skills) {
@@ -141,18 +146,18 @@ Verdict OracleTask::VerdictFromPredicates(const std::map<std::string, bool>& pre
     reset(d.reset_object, absl::StrCat("oracle (privileged state): ", absl::StrJoin(d.true_predicates, ", "),
                                        " -> reset ", d.reset_object));
   }
-  // A reset done by the scene is not handed back while the hand is still down at the object, for
-  // skills that must withdraw (ResetSkill::hand_clear_m).
+  // A reset done by the scene is not handed back before the hand is home, for skills that must go
+  // home (ResetSkill::hand_home_tol_m).
   const auto active = std::find_if(skills_.begin(), skills_.end(),
                                    [&](const Skill& skill) { return skill.object == active_reset_skill; });
-  if (v.scene_valid && active != skills_.end() && active->hand_clear_m > 0 && eef_pose_W.has_value()) {
-    if (!sim::HandWithdrawn(*eef_pose_W, active->hand_clear_m)) {
+  if (v.scene_valid && active != skills_.end() && active->hand_home_tol_m > 0 && eef_pose_W.has_value()) {
+    if (!sim::HandAtHome(*eef_pose_W, home_eef_W_, active->hand_home_tol_m)) {
       v.scene_valid = false;
       v.option.clear();
       reset(active_reset_skill,
-            absl::StrFormat("oracle (privileged state): the %s is restored but the hand (%.2f m above the table) has "
-                            "not withdrawn to %.2f m pointing down; its reset goes on",
-                            active_reset_skill, eef_pose_W->p.z() - sim::kTableTop_m, active->hand_clear_m));
+            absl::StrFormat("oracle (privileged state): the %s is restored but the hand is %.3f m from home "
+                            "(%.3f m allowed); its reset goes on",
+                            active_reset_skill, (eef_pose_W->p - home_eef_W_.p).norm(), active->hand_home_tol_m));
     }
   }
   v.latency_ms = NowMs() - start;

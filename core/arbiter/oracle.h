@@ -41,10 +41,9 @@ class OracleTask {
   // A verdict for the current scene. During a reset (`active_reset_skill` set) the scene counts as
   // valid once that skill's own predicates no longer hold, even if another skill's still do, and
   // the hand has let go of the skill's object (`grasped_objects`): a toppled pod picked up is no
-  // longer "toppled", but it is not yet standing either. For a skill with a hand_clear_m, a reset
-  // the scene has finished goes on while the grip site (`eef_pose_W`, when known) is below that
-  // height above the table or not pointing down (sim::HandWithdrawn): the hand withdraws before
-  // the task takes over.
+  // longer "toppled", but it is not yet standing either. For a skill with a hand_home_tol_m, a
+  // reset the scene has finished goes on until the grip site (`eef_pose_W`, when known) is back
+  // home (sim::HandAtHome): the task takes over from where its demos start.
   Verdict VerdictFromPredicates(const std::map<std::string, bool>& ood_predicates, int step,
                                 const std::string& active_reset_skill = "",
                                 const std::vector<std::string>& grasped_objects = {},
@@ -72,11 +71,12 @@ class OracleTask {
   struct Skill {
     std::string object;
     std::vector<std::string> predicates;
-    double hand_clear_m = 0;  // sim::ResetSkill::hand_clear_m
+    double hand_home_tol_m = 0;  // sim::ResetSkill::hand_home_tol_m
   };
   std::string task_id_;
   std::vector<Skill> skills_;  // in reset_order
   std::map<std::string, PredicateFacts> facts_;
+  Pose home_eef_W_;  // the task's home grip site (sim::Env::HomeEefPose_W), for hand_home_tol_m
   std::vector<MonitorOption> options_;  // task-mode options, for the verdict's letter
 };
 

@@ -89,6 +89,7 @@ struct Env::Impl : public SceneQuery {
   std::map<std::string, int> free_qpos_of;  // object name -> qpos address of its free joint
   std::map<std::string, int> free_dof_of;
   std::map<std::string, Pose> initial_pose;
+  Pose home_eef_W;  // the grip site at the arm's home joints (kPandaQ0_rad, no noise)
   int step_count = 0;
   int drop_steps_remaining = 0;  // a drop fault holds the gripper open for this many steps
   std::vector<double>* control_log = nullptr;  // benchmark only
@@ -324,6 +325,12 @@ absl::StatusOr<std::unique_ptr<Env>> Env::Create(const TaskSpec& spec, const Env
   }
   impl->osc = std::make_unique<OscController>(mm, impl->site_id, impl->arm_dofs, impl->arm_qpos, impl->arm_act,
                                               kPandaQ0_rad);
+  {
+    std::unique_ptr<mjData, DataDeleter> scratch(mj_makeData(mm));
+    for (int i = 0; i < 7; ++i) scratch->qpos[impl->arm_qpos[i]] = kPandaQ0_rad[i];
+    mj_kinematics(mm, scratch.get());
+    impl->home_eef_W = impl->osc->SitePose_W(scratch.get());
+  }
   auto env = std::unique_ptr<Env>(new Env(std::move(impl)));
   if (auto s = env->Reset(0); !s.ok()) return s;
   return env;
@@ -721,7 +728,19 @@ bool Env::Success() const {
 bool Env::ResetSkillSuccess() const {
   if (impl_->spec.reset_skill.empty()) return false;
   const ResetSkill* skill = FindResetSkill(impl_->spec, impl_->spec.reset_skill);
-  if (skill != nullptr && skill->hand_clear_m > 0 && !HandWithdrawn(EefPose_W(), skill->hand_clear_m)) return false;
+  if (skill != nullptr && skill->hand_home_tol_m > 0 && !HandAtHome(EefPose_W(), HomeEefPose_W(), skill->hand_home_tol_m)) {
+    return false;
+  }
+  // A skill whose scenes keep its anchor in the task's range puts it back there (within 2 cm): the
+  // task's policy learned to pick it only there.
+  if (skill != nullptr && skill->group_placement == "task_range") {
+    for (const PlacementRange& r : impl_->spec.placement) {
+      if (r.object != skill->error_group[0]) continue;
+      const Eigen::Vector3d p = ObjectPose_W(r.object).p;
+      if (p.x() < r.x_min_m - 0.02 || p.x() > r.x_max_m + 0.02 || p.y() < r.y_min_m - 0.02 || p.y() > r.y_max_m + 0.02)
+        return false;
+    }
+  }
   return flare::sim::ResetSkillSuccess(impl_->spec.kind, impl_->spec.reset_skill, *impl_);
 }
 std::map<std::string, int> Env::SubtaskSignals() const {
@@ -738,6 +757,7 @@ double Env::RestHeight_m(const std::string& object) const {
 }
 std::map<std::string, bool> Env::OodPredicates() const { return TaskOodPredicates(impl_->spec.kind, *impl_); }
 Pose Env::EefPose_W() const { return impl_->osc->SitePose_W(impl_->d.get()); }
+Pose Env::HomeEefPose_W() const { return impl_->home_eef_W; }
 Pose Env::ObjectPose_W(const std::string& object) const { return impl_->ObjectPose_W(object); }
 std::vector<std::string> Env::ObjectNames() const {
   std::vector<std::string> names;

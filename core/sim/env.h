@@ -81,6 +81,8 @@ class Env {
 
   // Privileged state used by experts, oracle and augmentation.
   Pose EefPose_W() const;
+  // The grip site with the arm at its home joints (no seed noise): where every episode starts.
+  Pose HomeEefPose_W() const;
   Pose ObjectPose_W(const std::string& object) const;
   std::vector<std::string> ObjectNames() const;
   double GripperOpening_m() const;
@@ -92,7 +94,7 @@ class Env {
   // rejection and the height of its frame above the table when resting upright.
   double HorizontalRadius_m(const std::string& object) const;
   double RestHeight_m(const std::string& object) const;
-  // The condition of the spec's reset skill, with the hand withdrawn (HandWithdrawn) when the skill sets hand_clear_m
+  // The condition of the spec's reset skill, with the hand back home (HandAtHome) when the skill sets hand_home_tol_m
   // (false on a task's own environment).
   bool ResetSkillSuccess() const;
 

@@ -9,6 +9,7 @@
 #include <algorithm>
 #include <cmath>
 #include <memory>
+#include <optional>
 
 #include "core/sim/expert_plan.h"
 #include "core/sim/model_builder.h"
@@ -41,6 +42,12 @@ struct ReorientSkill {
   // When set, the lowering ends once this (the held object's lowest point above the table) is
   // under 3 mm: a tilted object is let go as it touches, not pressed on toward its target.
   std::function<double(const Env&)> clearance_m;
+  // When set (a "task_range" skill), the object, once standing, is picked from the top and set
+  // down again inside this box (world x, y; the task's placement range for it), where the task's
+  // policy learned to pick it, and the hand goes home. Turned upright in one go it cannot be set
+  // down there: near the robot the arm cannot turn it past 45 degrees.
+  std::optional<PlacementRange> spot_range;
+  double upright_rest_z_m = 0;  // the frame's height above the table when it stands upright
 };
 
 // The hand orientation pointing along -up_W with the fingers along `finger_W` (made orthogonal).
@@ -99,14 +106,20 @@ Pose ReorientTarget(const Env& env, const std::string& object, const Eigen::Vect
 }
 
 // A free spot on the table within reach for `object`, clear of every other object by 3 cm, the
-// one nearest to where the object is now (a grid search; the object's own place when none is free).
-Eigen::Vector3d FreeSpot(const Env& env, const std::string& object) {
-  const Eigen::Vector3d now = env.ObjectPose_W(object).p;
+// one nearest to where the object is now (a grid search; the object's own place when none is
+// free). With `range`, the free spot inside it (1 cm grid) nearest to its centre, when one is free.
+Eigen::Vector3d FreeSpot(const Env& env, const std::string& object, const std::optional<PlacementRange>& range = {}) {
+  const Eigen::Vector3d now = range ? Eigen::Vector3d(0.5 * (range->x_min_m + range->x_max_m),
+                                                      0.5 * (range->y_min_m + range->y_max_m), kTableTop_m)
+                                    : env.ObjectPose_W(object).p;
   const double r = env.HorizontalRadius_m(object);
   Eigen::Vector3d best(now.x(), now.y(), kTableTop_m);
   double best_d = 1e9;
-  for (double x = kTurnMinX_m - 0.04; x <= 0.16; x += 0.02) {
-    for (double y = -0.28; y <= 0.281; y += 0.02) {
+  const double x0 = range ? range->x_min_m : kTurnMinX_m - 0.04, x1 = range ? range->x_max_m : 0.16;
+  const double y0 = range ? range->y_min_m : -0.28, y1 = range ? range->y_max_m : 0.28;
+  const double step = range ? 0.01 : 0.02;
+  for (double x = x0; x <= x1 + 1e-9; x += step) {
+    for (double y = y0; y <= y1 + 1e-9; y += step) {
       const Eigen::Vector3d p(x, y, kTableTop_m);
       if (!InReach_W(p) || std::hypot(p.x() - kRobotBaseX_m, p.y()) > kReachRadius_m - 0.06) continue;
       bool clear = true;
@@ -125,6 +138,7 @@ Eigen::Vector3d FreeSpot(const Env& env, const std::string& object) {
       }
     }
   }
+  if (range.has_value() && best_d > 1e8) return FreeSpot(env, object);  // nothing free in the range
   return best;
 }
 
@@ -178,7 +192,8 @@ std::vector<Phase> ReorientPlan(const ReorientSkill& sk, const Style& st) {
                     return ReorientTarget(env, obj, memo->up_O, sk.final_tilt_rad,
                                           memo->spot_W + Eigen::Vector3d(0, 0, sk.lift_z_m));
                   },
-                  kClose, 0.01, 0.06, 0, 120, 1.0, [=](const Env& env) { memo->spot_W = FreeSpot(env, obj); }});
+                  kClose, 0.01, 0.06, 0, 120, 1.0,
+                  [=](const Env& env) { memo->spot_W = FreeSpot(env, obj); }});
   plan.back().hold_object = obj;
   plan.back().retry_from = approach;
   // The frame's height when the object stands (tilted by final_tilt) a few millimetres above the table.
@@ -196,8 +211,72 @@ std::vector<Phase> ReorientPlan(const ReorientSkill& sk, const Style& st) {
   // Back away along the hand's axis, then up.
   plan.push_back({"back_off", [=](const Env&) { return offset_along_hand(memo->hold_W, 0.06); }, st.open, 0.01, 0.2, 0,
                   30});
-  // Up, turning the hand to point down again (the shortest turn, so its heading stays): a skill
-  // that must withdraw (ResetSkill::hand_clear_m) hands the task a hand as its demos hold one.
+  if (sk.spot_range.has_value()) {
+    // Only a standing object goes on to the second stage; one that fell back is picked again.
+    plan.back().verify = [=](const Env& env) { return AxisTiltFromVertical_rad(env.ObjectPose_W(obj)) < 20 * kDeg; };
+    plan.back().retry_from = approach;
+    // Second stage: up a little, pointing down; pick the standing object from the top; carry it
+    // into the range; set it down, let go, and go home, the fingers wide open as at home.
+    plan.push_back({"clear_" + obj,
+                    [=](const Env& env) {
+                      Pose X = env.EefPose_W();
+                      X.p.z() = std::max(X.p.z(), kTableTop_m + 0.17);
+                      const Eigen::Vector3d z_W = X.q * Eigen::Vector3d::UnitZ();
+                      X.q = (Eigen::Quaterniond::FromTwoVectors(z_W, -Eigen::Vector3d::UnitZ()) * X.q).normalized();
+                      return X;
+                    },
+                    st.open, 0.015, 0.15, 0, 60});
+    const int repick = static_cast<int>(plan.size());
+    plan.push_back({"approach_top_" + obj,
+                    [=](const Env& env) {
+                      Pose T = offset_along_hand(memo->grasp_W, st.hover_m);
+                      const Eigen::Vector3d e = T.p - env.EefPose_W().p;
+                      if (std::hypot(e.x(), e.y()) > 0.03) T.p.z() = std::max(T.p.z(), env.EefPose_W().p.z());
+                      return T;
+                    },
+                    st.open, 0.01, 0.08, 0, 100, 1.0, [=](const Env& env) { sk.plan_grasp(env, memo.get()); }});
+    plan.push_back({"descend_top_" + obj, [=](const Env&) { return memo->grasp_W; }, st.open, 0.004, 0.05, 0, 60, 0.8});
+    plan.push_back({"close_top_" + obj, [=](const Env&) { return memo->hold_W; }, kClose, 1.0, 10.0, st.pause_steps + 4,
+                    st.pause_steps + 4, 1.0, [=](const Env& env) { memo->hold_W = env.EefPose_W(); }});
+    plan.push_back({"lift_top_" + obj,
+                    [=](const Env&) {
+                      return At(Eigen::Vector3d(memo->hold_W.p.x(), memo->hold_W.p.y(), kTableTop_m + 0.13), memo->hold_W.q);
+                    },
+                    kClose, 0.015, 1.0, 0, 40});
+    plan.back().hold_object = obj;
+    plan.back().retry_from = repick;
+    plan.push_back({"carry_top_" + obj,
+                    [=](const Env& env) {
+                      const Eigen::Vector3d o = env.ObjectPose_W(obj).p, e = env.EefPose_W().p;
+                      return At(Eigen::Vector3d(e.x() + memo->spot_W.x() - o.x(), e.y() + memo->spot_W.y() - o.y(),
+                                                kTableTop_m + 0.13),
+                                memo->hold_W.q);
+                    },
+                    kClose, 0.006, 0.1, 0, 120, 1.0,
+                    [=](const Env& env) { memo->spot_W = FreeSpot(env, obj, sk.spot_range); }});
+    plan.back().hold_object = obj;
+    plan.back().retry_from = repick;
+    plan.push_back({"lower_top_" + obj,
+                    [=](const Env& env) {
+                      const Eigen::Vector3d o = env.ObjectPose_W(obj).p, e = env.EefPose_W().p;
+                      const Eigen::Vector3d goal(memo->spot_W.x(), memo->spot_W.y(), kTableTop_m + sk.upright_rest_z_m + 0.004);
+                      return At(e + (goal - o), memo->hold_W.q);
+                    },
+                    kClose, 0.004, 0.1, 2, 60, 0.6});
+    plan.back().hold_object = obj;
+    plan.back().retry_from = repick;
+    if (sk.clearance_m) plan.back().done = [=](const Env& env) { return sk.clearance_m(env) < 0.003; };
+    plan.push_back({"release_top_" + obj, [=](const Env&) { return memo->hold_W; }, st.open, 1.0, 10.0,
+                    st.pause_steps + 4, st.pause_steps + 4, 1.0, [=](const Env& env) { memo->hold_W = env.EefPose_W(); }});
+    plan.push_back({"up_from_" + obj,
+                    [=](const Env&) {
+                      return At(Eigen::Vector3d(memo->hold_W.p.x(), memo->hold_W.p.y(), kTableTop_m + 0.15), memo->hold_W.q);
+                    },
+                    st.open, 0.015, 0.2, 0, 40});
+    plan.push_back({"home", [=](const Env& env) { return env.HomeEefPose_W(); }, kOpen, 0.005, 0.05, 0, 120});
+    return plan;
+  }
+  // Up, turning the hand to point down again (the shortest turn, so its heading stays).
   plan.push_back({"retreat_up",
                   [=](const Env& env) {
                     Pose X = env.EefPose_W();
@@ -326,6 +405,12 @@ std::vector<Phase> ResetPlan(const TaskSpec& spec, const Style& style) {
   const std::string& skill = spec.reset_skill;
   ReorientSkill sk;
   sk.object = skill;
+  // A skill whose scenes keep the object in the task's range puts it back there.
+  const ResetSkill* info = FindResetSkill(spec, skill);
+  if (info != nullptr && info->group_placement == "task_range") {
+    for (const PlacementRange& r : spec.placement)
+      if (r.object == skill) sk.spot_range = r;
+  }
   if (skill == "coffee_machine_lid") return LidPlan(st);
   if (skill == "coffee_pod") {
     st.open = -0.7;
@@ -333,6 +418,7 @@ std::vector<Phase> ResetPlan(const TaskSpec& spec, const Style& style) {
     // A lying pod is set down tilted (see PodGrasp); its frame is then higher by r sin + h cos - h.
     sk.final_tilt_rad = 35 * kDeg;
     sk.rest_z_m = kCoffeePodRadius_m * std::sin(sk.final_tilt_rad) + kCoffeePodHalfHeight_m * std::cos(sk.final_tilt_rad) + 0.004;
+    sk.upright_rest_z_m = kCoffeePodHalfHeight_m;
     sk.clearance_m = [](const Env& env) {
       const Pose X = env.ObjectPose_W("coffee_pod");
       const double a = AxisTiltFromVertical_rad(X);

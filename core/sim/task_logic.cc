@@ -153,8 +153,8 @@ bool ResetSkillSuccess(TaskKind kind, const std::string& skill, const SceneQuery
   return false;
 }
 
-bool HandWithdrawn(const Pose& X_WE, double hand_clear_m) {
-  return X_WE.p.z() - kTableTop_m >= hand_clear_m && (X_WE.q * Eigen::Vector3d::UnitZ()).z() < -std::cos(25 * kDeg);
+bool HandAtHome(const Pose& X_WE, const Pose& X_WH, double tol_m) {
+  return (X_WE.p - X_WH.p).norm() <= tol_m && AngleBetween(X_WE.q, X_WH.q) <= 20 * kDeg;
 }
 
 std::map<std::string, int> ResetSkillSubtaskSignals(const TaskSpec& spec, const SceneQuery& s) {

@@ -44,13 +44,13 @@ bool InReach_W(const Eigen::Vector3d& p_W);
 //   piece_2             the U-block stands upright on the table touching neither the base nor the
 //                       T-block, within reach, not held.
 // False for a skill the kind does not have. Env::ResetSkillSuccess adds the skill's
-// hand_clear_m (the hand withdrawn), which is a property of the skill's config, not of the object.
+// hand_home_tol_m (the hand back home), which is a property of the skill's config, not of the object.
 bool ResetSkillSuccess(TaskKind kind, const std::string& skill, const SceneQuery& scene);
-// The hand has withdrawn from a reset (ResetSkill::hand_clear_m): the grip site at least
-// `hand_clear_m` above the table and the hand pointing down (its z axis within 25 degrees of
-// straight down), as the task's own demos hold it; a hand left pointing sideways after turning an
-// object is a start the task policy never saw.
-bool HandWithdrawn(const Pose& X_WE, double hand_clear_m);
+// The hand is back home after a reset (ResetSkill::hand_home_tol_m): the grip site within `tol_m`
+// of the home grip site `X_WH` (Env::HomeEefPose_W) and turned at most 20 degrees from it, where
+// every task demo starts; a hand left above the object, or pointing sideways after turning it, is
+// a start the task policy mostly fails from.
+bool HandAtHome(const Pose& X_WE, const Pose& X_WH, double tol_m);
 // Termination signals of a reset skill's subtasks: "grasp" (its anchor is held).
 std::map<std::string, int> ResetSkillSubtaskSignals(const TaskSpec& spec, const SceneQuery& scene);
 std::map<std::string, int> TaskSubtaskSignals(TaskKind kind, const SceneQuery& scene);

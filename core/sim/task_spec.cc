@@ -158,9 +158,9 @@ absl::StatusOr<TaskSpec> ParseTaskSpec(const std::string& json_text, const std::
         if (!(skill.hand_start_prob >= 0 && skill.hand_start_prob <= 1)) {
           return FieldError(source, field + ".hand_start_prob", "must be in [0, 1]");
         }
-        skill.hand_clear_m = r.value("hand_clear_m", 0.0);
-        if (!(skill.hand_clear_m >= 0 && skill.hand_clear_m <= 0.6)) {
-          return FieldError(source, field + ".hand_clear_m", "must be in [0, 0.6] (metres above the table)");
+        skill.hand_home_tol_m = r.value("hand_home_tol_m", 0.0);
+        if (!(skill.hand_home_tol_m >= 0 && skill.hand_home_tol_m <= 0.2)) {
+          return FieldError(source, field + ".hand_home_tol_m", "must be in [0, 0.2] (metres from the home grip site)");
         }
         skill.group_placement = r.value("group_placement", std::string("random"));
         if (skill.group_placement != "random" && skill.group_placement != "task_range") {

@@ -53,13 +53,13 @@ struct ResetSkill {
   // takes over from that hand, not from home. Off by default: the pod and tripod experts fail
   // from such hands; coffee_d0's lid sets 0.5 (docs/reset.md).
   double hand_start_prob = 0.0;
-  // When > 0, the skill is only done once the grip site is this high above the table (metres) and
-  // the hand points down (sim::HandWithdrawn) as well: the hand has withdrawn from the object it
-  // restored, so the reset demos (which end when
+  // When > 0, the skill is only done once the hand is back home as well: the grip site within
+  // this distance (metres) of its home position and turned at most 20 degrees from its home
+  // orientation (sim::HandAtHome). So the reset demos (which end when
   // the skill's success fires) show the withdrawal, and the oracle hands back to the task only
-  // then. A task adapter handed a hand still low beside the object has never seen that start
-  // (docs/reset.md). 0: the object's condition alone.
-  double hand_clear_m = 0.0;
+  // then. A task adapter handed a hand still low beside the object, or anywhere but home, mostly
+  // fails from there (docs/reset.md). 0: the object's condition alone.
+  double hand_home_tol_m = 0.0;
   // Where stage 4 puts the error group: "random" (anywhere valid on the table, any yaw) or
   // "task_range" (the anchor within the task's own placement range for it: for a group anchored
   // by an object the robot does not move, such as the coffee machine, or an object that should

@@ -1,6 +1,6 @@
 // Developer tool: how well a task adapter takes over after a reset, apart from how well the reset
 // skill is learned. For each seed the skill's scripted expert resets a failure scene of
-// ASSET_DIR until the skill's success (for a skill with hand_clear_m: with the hand withdrawn),
+// ASSET_DIR until the skill's success (for a skill with hand_home_tol_m: with the hand back home),
 // then the task's adapter runs from that state in the task's own environment for HORIZON steps.
 //   flare_handback_probe TASK SKILL ASSET_DIR MODEL_DIR [N] [HORIZON] [FIRST_SEED] [HOME]
 // With HOME = 1 the arm is moved home (Env::HomeArm) before the task starts: what the scene alone
