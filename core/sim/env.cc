@@ -731,9 +731,9 @@ bool Env::ResetSkillSuccess() const {
   if (skill != nullptr && skill->hand_home_tol_m > 0 && !HandAtHome(EefPose_W(), HomeEefPose_W(), skill->hand_home_tol_m)) {
     return false;
   }
-  // A skill whose scenes keep its anchor in the task's range puts it back there (within 2 cm): the
-  // task's policy learned to pick it only there.
-  if (skill != nullptr && skill->group_placement == "task_range") {
+  // A skill whose scenes keep its own object in the task's range puts it back there (within 2 cm):
+  // the task's policy learned to pick it only there. (The lid's anchor is the machine, which stays.)
+  if (skill != nullptr && skill->group_placement == "task_range" && skill->error_group[0] == skill->object) {
     for (const PlacementRange& r : impl_->spec.placement) {
       if (r.object != skill->error_group[0]) continue;
       const Eigen::Vector3d p = ObjectPose_W(r.object).p;
