@@ -98,6 +98,23 @@ TEST(EnvTest, APodStandingOnItsTopIsObservedTheRightWayUp) {
   EXPECT_LT(AngleBetween(observed_q(), turned(M_PI / 2 + 0.3).q), 1e-6);
 }
 
+// The home grip site comes from the arm alone (no task scene), and it is where the grip site of
+// every task's model is with the arm's joints set to home: the arm's base is the same in all tasks.
+TEST(EnvTest, TheHomeGripSiteOfTheArmAloneIsEveryTasksHome) {
+  absl::StatusOr<Pose> home = RobotHomeEefPose_W();
+  ASSERT_TRUE(home.ok()) << home.status();
+  for (const std::string task : {"stack_d0", "coffee_d0", "threading_d0"}) {
+    auto env = MakeEnv(task);
+    std::vector<double> flat = env->GetFlatState();  // [time, qpos, qvel]; the arm's joints come first
+    for (int i = 0; i < 7; ++i) flat[1 + i] = kPandaQ0_rad[i];
+    ASSERT_TRUE(env->SetFlatState(flat).ok());
+    const Pose at = env->EefPose_W();
+    EXPECT_LT((at.p - home->p).norm(), 1e-9) << task;
+    EXPECT_GT(std::abs(at.q.dot(home->q)), 1 - 1e-12) << task;
+    EXPECT_LT((env->HomeEefPose_W().p - home->p).norm(), 1e-12) << task;
+  }
+}
+
 TEST(EnvTest, RejectsNanActionNamingTheComponent) {
   auto env = MakeEnv("stack_d0");
   Action a = kHold;

@@ -43,9 +43,9 @@ absl::StatusOr<OracleTask> OracleTask::Create(const sim::TaskSpec& spec, const P
       }
       t.skills_.push_back({object, skill.ood_predicates, skill.hand_home_tol_m});
       if (skill.hand_home_tol_m > 0) {
-        absl::StatusOr<std::unique_ptr<sim::Env>> env = sim::Env::Create(spec);
-        if (!env.ok()) return env.status();
-        t.home_eef_W_ = (*env)->HomeEefPose_W();
+        absl::StatusOr<Pose> home = sim::RobotHomeEefPose_W();
+        if (!home.ok()) return home.status();
+        t.home_eef_W_ = *home;
       }
     }
   }

@@ -59,6 +59,30 @@ absl::StatusOr<mjModel*> LoadXmlString(const std::string& xml) {
 
 }  // namespace
 
+absl::StatusOr<Pose> RobotHomeEefPose_W() {
+  static const absl::StatusOr<Pose>* const home = [] {
+    InstallMujocoHandlers();
+    absl::StatusOr<mjModel*> loaded = LoadXmlString(RobotOnlyXml());
+    if (!loaded.ok()) return new absl::StatusOr<Pose>(loaded.status());
+    std::unique_ptr<mjModel, ModelDeleter> m(*loaded);
+    std::unique_ptr<mjData, DataDeleter> d(mj_makeData(m.get()));
+    const int site = mj_name2id(m.get(), mjOBJ_SITE, "grip_site");
+    if (site < 0) return new absl::StatusOr<Pose>(absl::InternalError("the arm's model has no grip_site"));
+    for (int i = 0; i < 7; ++i) {
+      const int j = mj_name2id(m.get(), mjOBJ_JOINT, absl::StrCat("robot0_joint", i + 1).c_str());
+      if (j < 0) return new absl::StatusOr<Pose>(absl::InternalError(absl::StrCat("the arm's model has no robot0_joint", i + 1)));
+      d->qpos[m->jnt_qposadr[j]] = kPandaQ0_rad[i];
+    }
+    mj_kinematics(m.get(), d.get());
+    Pose X;
+    X.p = Eigen::Vector3d(d->site_xpos[3 * site], d->site_xpos[3 * site + 1], d->site_xpos[3 * site + 2]);
+    Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>> R(d->site_xmat + 9 * site);
+    X.q = Eigen::Quaterniond(Eigen::Matrix3d(R)).normalized();
+    return new absl::StatusOr<Pose>(X);
+  }();
+  return *home;
+}
+
 const char* FaultKindName(FaultKind kind) {
   switch (kind) {
     case FaultKind::kDisplaceObject: return "displace_object";
@@ -325,12 +349,9 @@ absl::StatusOr<std::unique_ptr<Env>> Env::Create(const TaskSpec& spec, const Env
   }
   impl->osc = std::make_unique<OscController>(mm, impl->site_id, impl->arm_dofs, impl->arm_qpos, impl->arm_act,
                                               kPandaQ0_rad);
-  {
-    std::unique_ptr<mjData, DataDeleter> scratch(mj_makeData(mm));
-    for (int i = 0; i < 7; ++i) scratch->qpos[impl->arm_qpos[i]] = kPandaQ0_rad[i];
-    mj_kinematics(mm, scratch.get());
-    impl->home_eef_W = impl->osc->SitePose_W(scratch.get());
-  }
+  absl::StatusOr<Pose> home = RobotHomeEefPose_W();
+  if (!home.ok()) return home.status();
+  impl->home_eef_W = *home;
   auto env = std::unique_ptr<Env>(new Env(std::move(impl)));
   if (auto s = env->Reset(0); !s.ok()) return s;
   return env;

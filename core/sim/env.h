@@ -24,6 +24,11 @@ struct SceneLayout {
   std::map<std::string, double> joints_rad;
 };
 
+// The grip site with the arm at its home joints (kPandaQ0_rad), the same in every task (the arm's
+// base does not move): from a model of the arm alone, built once, so that needing it (the oracle's
+// hand-back) costs no task scene. Env::HomeEefPose_W is the same pose.
+absl::StatusOr<Pose> RobotHomeEefPose_W();
+
 struct EnvOptions {
   int image_width_px = 84;
   int image_height_px = 84;

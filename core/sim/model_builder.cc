@@ -254,6 +254,11 @@ std::string ThreePieceXml() {
 
 }  // namespace
 
+std::string RobotOnlyXml() {
+  return "<mujoco model=\"flare_robot\">\n<compiler angle=\"radian\" inertiafromgeom=\"true\"/>\n<worldbody>\n" +
+         PandaXml() + "</worldbody>\n</mujoco>\n";
+}
+
 BuiltModel BuildModel(const TaskSpec& spec) {
   BuiltModel out;
   std::ostringstream xml;

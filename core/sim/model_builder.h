@@ -46,4 +46,8 @@ inline constexpr double kNeedleShaftHalfLength_m = 0.06;
 
 BuiltModel BuildModel(const TaskSpec& spec);
 
+// The Panda alone on its base, no table or objects: for what depends on the arm only (the home
+// grip site, sim::RobotHomeEefPose_W).
+std::string RobotOnlyXml();
+
 }  // namespace flare::sim
