@@ -8,6 +8,7 @@
 #include "core/common/stats.h"
 #include "core/sim/env.h"
 #include "core/sim/expert.h"
+#include "core/sim/model_builder.h"
 
 namespace flare::cli {
 namespace {
@@ -18,6 +19,27 @@ double Seconds(Clock::time_point a, Clock::time_point b) { return std::chrono::d
 int Fail(const absl::Status& s) {
   std::fprintf(stderr, "flare bench: %s\n", s.ToString().c_str());
   return 1;
+}
+
+// Env::Create wall time (best of 3) with the task's own model, and with its <size> element set
+// to `size_xml` (the 5000 / 5000 that the models had until session 9), in the same run.
+absl::StatusOr<std::pair<double, double>> CreateSeconds(const sim::TaskSpec& spec, const std::string& size_xml) {
+  sim::EnvOptions old_size;
+  old_size.model_xml_override = sim::BuildModel(spec).xml;
+  const size_t at = old_size.model_xml_override.find("<size ");
+  if (at == std::string::npos) return absl::InternalError("the task's model has no <size> element");
+  old_size.model_xml_override.replace(at, old_size.model_xml_override.find("/>", at) + 2 - at, size_xml);
+  double own_s = 1e9, old_s = 1e9;
+  for (int rep = 0; rep < 3; ++rep) {
+    for (const sim::EnvOptions& o : {sim::EnvOptions{}, old_size}) {
+      const auto t0 = Clock::now();
+      auto env = sim::Env::Create(spec, o);
+      if (!env.ok()) return env.status();
+      double& best = o.model_xml_override.empty() ? own_s : old_s;
+      best = std::min(best, Seconds(t0, Clock::now()));
+    }
+  }
+  return std::make_pair(own_s, old_s);
 }
 
 }  // namespace
@@ -42,7 +64,7 @@ int RunBench(const std::vector<std::string>& argv) {
     ids = *all;
   }
   std::printf("| task | control steps/s (no render) | control steps/s (2 x 84x84 render) | control step / 25 mj_step "
-              "| render 2 cameras (ms) |\n|---|---|---|---|---|\n");
+              "| render 2 cameras (ms) | Env::Create (ms) | with nconmax = njmax = 5000 (ms) |\n|---|---|---|---|---|---|---|\n");
   for (const auto& id : ids) {
     auto spec = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), id);
     if (!spec.ok()) return Fail(spec.status());
@@ -89,8 +111,10 @@ int RunBench(const std::vector<std::string>& argv) {
       render_s += Seconds(r0, Clock::now());
     }
     const double with_render_s = Seconds(t0, Clock::now());
-    std::printf("| %s | %.0f | %.1f | %.3f | %.2f |\n", id.c_str(), n / control_s, nr / with_render_s,
-                control_s / physics_s, 1000.0 * render_s / nr);
+    auto create_s = CreateSeconds(*spec, "<size nconmax=\"5000\" njmax=\"5000\"/>");
+    if (!create_s.ok()) return Fail(create_s.status());
+    std::printf("| %s | %.0f | %.1f | %.3f | %.2f | %.0f | %.0f |\n", id.c_str(), n / control_s, nr / with_render_s,
+                control_s / physics_s, 1000.0 * render_s / nr, 1000.0 * create_s->first, 1000.0 * create_s->second);
     std::fflush(stdout);
   }
   return RunGrpcStepBench(ids.front(), *grpc_steps);

@@ -115,6 +115,23 @@ TEST(EnvTest, TheHomeGripSiteOfTheArmAloneIsEveryTasksHome) {
   }
 }
 
+// A scene with more contacts than the model has room for is reported, not silently simulated.
+TEST(EnvTest, AStepThatRunsOutOfContactRoomIsCounted) {
+  auto spec = LoadTaskSpec(DefaultTaskConfigDir(), "stack_d0");
+  ASSERT_TRUE(spec.ok());
+  std::string xml = BuildModel(*spec).xml;
+  const size_t at = xml.find("<size ");
+  ASSERT_NE(at, std::string::npos);
+  xml.replace(at, xml.find("/>", at) + 2 - at, "<size nconmax=\"2\" njmax=\"8\"/>");
+  EnvOptions opts;
+  opts.model_xml_override = xml;
+  auto env = Env::Create(*spec, opts);
+  ASSERT_TRUE(env.ok()) << env.status();
+  for (int t = 0; t < 5; ++t) ASSERT_TRUE(env->get()->Step(kHold).ok());
+  EXPECT_GT((*env)->PhysicsOverflows(), 0);
+  EXPECT_EQ(MakeEnv("stack_d0")->PhysicsOverflows(), 0);
+}
+
 TEST(EnvTest, RejectsNanActionNamingTheComponent) {
   auto env = MakeEnv("stack_d0");
   Action a = kHold;

@@ -28,6 +28,20 @@ TEST_P(ExpertTest, SolvesMostOfTheFirstSeeds) {
   EXPECT_GE(successes, n - 1) << GetParam() << ": " << successes << "/" << n;
 }
 
+// The model's contact and constraint room (BuildModel's nconmax / njmax per task kind) holds a
+// whole expert demo: MuJoCo drops what does not fit, silently but for its warning counter.
+TEST_P(ExpertTest, ADemoNeverRunsOutOfContactRoom) {
+  auto spec = LoadTaskSpec(DefaultTaskConfigDir(), GetParam());
+  ASSERT_TRUE(spec.ok()) << spec.status();
+  auto env = Env::Create(*spec);
+  ASSERT_TRUE(env.ok()) << env.status();
+  ASSERT_TRUE((*env)->Reset(1).ok());
+  auto expert = ScriptedExpert::Create(*spec, 1);
+  ASSERT_TRUE(expert.ok());
+  ASSERT_TRUE(RunExpertEpisode(**env, **expert).ok());
+  EXPECT_EQ((*env)->PhysicsOverflows(), 0) << GetParam();
+}
+
 TEST_P(ExpertTest, IsDeterministicForASeed) {
   auto spec = LoadTaskSpec(DefaultTaskConfigDir(), GetParam());
   auto env = Env::Create(*spec);

@@ -779,6 +779,11 @@ double Env::RestHeight_m(const std::string& object) const {
 std::map<std::string, bool> Env::OodPredicates() const { return TaskOodPredicates(impl_->spec.kind, *impl_); }
 Pose Env::EefPose_W() const { return impl_->osc->SitePose_W(impl_->d.get()); }
 Pose Env::HomeEefPose_W() const { return impl_->home_eef_W; }
+
+int Env::PhysicsOverflows() const {
+  const mjData* d = impl_->d.get();
+  return d->warning[mjWARN_CONTACTFULL].number + d->warning[mjWARN_CNSTRFULL].number;
+}
 Pose Env::ObjectPose_W(const std::string& object) const { return impl_->ObjectPose_W(object); }
 std::vector<std::string> Env::ObjectNames() const {
   std::vector<std::string> names;

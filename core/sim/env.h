@@ -95,6 +95,9 @@ class Env {
   // Whether two free objects touch (any contact between their bodies).
   bool InContact(const std::string& a, const std::string& b) const;
   double LidAngle_rad() const;  // coffee only; 0 elsewhere
+  // Physics steps since the last Reset at which MuJoCo ran out of room for contacts or constraint
+  // rows and dropped some (the model's nconmax / njmax): 0 in a sound scene.
+  int PhysicsOverflows() const;
   // Placement facts of a free object (0 for an unknown one): the radius used for overlap
   // rejection and the height of its frame above the table when resting upright.
   double HorizontalRadius_m(const std::string& object) const;

@@ -265,7 +265,12 @@ BuiltModel BuildModel(const TaskSpec& spec) {
   xml << "<mujoco model=\"flare_" << spec.id << "\">\n";
   xml << "<compiler angle=\"radian\" inertiafromgeom=\"true\"/>\n";
   xml << "<option timestep=\"0.002\" impratio=\"20\" cone=\"elliptic\" integrator=\"Euler\"/>\n";
-  xml << "<size nconmax=\"5000\" njmax=\"5000\"/>\n";
+  // MuJoCo 2.2 sizes its data for njmax constraint rows up front (one buffer is njmax x njmax),
+  // so a generous limit costs every Env::Create: 5000 took 1-2 s and 200 MB here. Each limit
+  // is about twice the most an expert demo of that kind reached (assembly: 268 contacts, 1072
+  // rows; coffee: 86, 345); Env::PhysicsOverflows reports a scene that runs out of room.
+  const bool assembly = spec.kind == TaskKind::kThreePieceAssembly;
+  xml << absl::StrFormat("<size nconmax=\"%d\" njmax=\"%d\"/>\n", assembly ? 600 : 250, assembly ? 2500 : 1000);
   xml << "<visual><global offwidth=\"640\" offheight=\"480\"/><quality shadowsize=\"0\"/></visual>\n";
   xml << "<worldbody>\n";
   xml << "<light pos=\"0 0 3\" dir=\"0 0 -1\" diffuse=\"0.8 0.8 0.8\"/>\n";
