@@ -154,19 +154,26 @@ std::vector<Phase> ReorientPlan(const ReorientSkill& sk, const Style& st) {
                   }});
   // Approach along the grasp's own axis (the hand's -z), then descend onto the grasp.
   auto offset_along_hand = [](const Pose& X, double d) { return At(X.p - d * (X.q * Eigen::Vector3d::UnitZ()), X.q); };
-  const int approach = static_cast<int>(plan.size());
-  plan.push_back({"approach_" + obj,
-                  [=](const Env& env) {
-                    Pose T = offset_along_hand(memo->grasp_W, st.hover_m);
-                    // Travel at the current height until over the object, then go down to the hover pose.
-                    const Eigen::Vector3d e = T.p - env.EefPose_W().p;
-                    if (std::hypot(e.x(), e.y()) > 0.03) T.p.z() = std::max(T.p.z(), env.EefPose_W().p.z());
-                    return T;
-                  },
-                  st.open, 0.01, 0.08, 0, 100, 1.0, [=](const Env& env) { sk.plan_grasp(env, memo.get()); }});
-  plan.push_back({"descend_" + obj, [=](const Env&) { return memo->grasp_W; }, st.open, 0.004, 0.05, 0, 60, 0.8});
-  plan.push_back({"close_" + obj, [=](const Env&) { return memo->hold_W; }, kClose, 1.0, 10.0, st.pause_steps + 4,
-                  st.pause_steps + 4, 1.0, [=](const Env& env) { memo->hold_W = env.EefPose_W(); }});
+  // Plans the grasp, approaches it, descends and closes: phases PREFIX + obj; returns the approach's index.
+  auto push_grasp = [&](const std::string& prefix) {
+    const int first = static_cast<int>(plan.size());
+    plan.push_back({"approach_" + prefix + obj,
+                    [=](const Env& env) {
+                      Pose T = offset_along_hand(memo->grasp_W, st.hover_m);
+                      // Travel at the current height until over the object, then go down to the hover pose.
+                      const Eigen::Vector3d e = T.p - env.EefPose_W().p;
+                      if (std::hypot(e.x(), e.y()) > 0.03) T.p.z() = std::max(T.p.z(), env.EefPose_W().p.z());
+                      return T;
+                    },
+                    st.open, 0.01, 0.08, 0, 100, 1.0, [=](const Env& env) { sk.plan_grasp(env, memo.get()); }});
+    plan.push_back({"descend_" + prefix + obj, [=](const Env&) { return memo->grasp_W; }, st.open, 0.004, 0.05, 0, 60,
+                    0.8});
+    plan.push_back({"close_" + prefix + obj, [=](const Env&) { return memo->hold_W; }, kClose, 1.0, 10.0,
+                    st.pause_steps + 4, st.pause_steps + 4, 1.0,
+                    [=](const Env& env) { memo->hold_W = env.EefPose_W(); }});
+    return first;
+  };
+  const int approach = push_grasp("");
   plan.push_back({"lift_" + obj,
                   [=](const Env& env) {
                     const Pose X_WE = env.EefPose_W();
@@ -226,18 +233,7 @@ std::vector<Phase> ReorientPlan(const ReorientSkill& sk, const Style& st) {
                       return X;
                     },
                     st.open, 0.015, 0.15, 0, 60});
-    const int repick = static_cast<int>(plan.size());
-    plan.push_back({"approach_top_" + obj,
-                    [=](const Env& env) {
-                      Pose T = offset_along_hand(memo->grasp_W, st.hover_m);
-                      const Eigen::Vector3d e = T.p - env.EefPose_W().p;
-                      if (std::hypot(e.x(), e.y()) > 0.03) T.p.z() = std::max(T.p.z(), env.EefPose_W().p.z());
-                      return T;
-                    },
-                    st.open, 0.01, 0.08, 0, 100, 1.0, [=](const Env& env) { sk.plan_grasp(env, memo.get()); }});
-    plan.push_back({"descend_top_" + obj, [=](const Env&) { return memo->grasp_W; }, st.open, 0.004, 0.05, 0, 60, 0.8});
-    plan.push_back({"close_top_" + obj, [=](const Env&) { return memo->hold_W; }, kClose, 1.0, 10.0, st.pause_steps + 4,
-                    st.pause_steps + 4, 1.0, [=](const Env& env) { memo->hold_W = env.EefPose_W(); }});
+    const int repick = push_grasp("top_");
     plan.push_back({"lift_top_" + obj,
                     [=](const Env&) {
                       return At(Eigen::Vector3d(memo->hold_W.p.x(), memo->hold_W.p.y(), kTableTop_m + 0.13), memo->hold_W.q);
