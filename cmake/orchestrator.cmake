@@ -15,6 +15,7 @@ target_link_libraries(flare_orchestrator PUBLIC flare_sim flare_data PkgConfig::
 flare_test(orchestrator_fsm_test flare_orchestrator)
 flare_test(orchestrator_episode_test flare_orchestrator)
 flare_test(orchestrator_farm_test flare_orchestrator)
+flare_test(orchestrator_grpc_links_test flare_orchestrator_grpc)
 
 # In-process links over the policy runtime and the oracle (pulls libtorch in), and the gRPC side.
 add_library(flare_orchestrator_local STATIC core/orchestrator/local_links.cc)

@@ -3,6 +3,7 @@
 #include <grpcpp/grpcpp.h>
 
 #include <chrono>
+#include <condition_variable>
 #include <mutex>
 
 #include "absl/strings/str_cat.h"
@@ -285,8 +286,12 @@ class GrpcMonitor : public MonitorLink {
     std::unique_lock<std::mutex> l(mu_);
     if (stream_ == nullptr || q.task_id != task_id_) {
       CloseLocked();
-      ctx_ = std::make_unique<grpc::ClientContext>();
-      ctx_->set_deadline(After(opts_.stream_deadline_s));
+      auto ctx = std::make_unique<grpc::ClientContext>();
+      ctx->set_deadline(After(opts_.stream_deadline_s));
+      {
+        std::lock_guard<std::mutex> c(ctx_mu_);
+        ctx_ = std::move(ctx);
+      }
       stream_ = stub_->Monitor(ctx_.get());
       v1::MonitorRequest first;
       v1::MonitorContext* mc = first.mutable_context();
@@ -321,12 +326,17 @@ class GrpcMonitor : public MonitorLink {
       ni->mutable_image()->set_height_px(img.height_px);
       ni->mutable_image()->set_rgb(std::string(img.rgb.begin(), img.rgb.end()));
     }
+    if (!stream_->Write(fr)) return Broken("Monitor (frame)");
+    // Wait for the verdict unlocked, so that EndEpisode can cancel; it then waits for this read
+    // to come back before it closes the stream.
     grpc::ClientReaderWriter<v1::MonitorRequest, v1::Verdict>* stream = stream_.get();
-    if (!stream->Write(fr)) return Broken("Monitor (frame)");
-    l.unlock();  // EndEpisode may cancel while we wait
+    reading_ = true;
+    l.unlock();
     v1::Verdict v;
     const bool got = stream->Read(&v);
     l.lock();
+    reading_ = false;
+    read_done_.notify_all();
     if (!got) return Broken("Monitor (verdict)");
     MonitorVerdict out;
     out.confidence = v.confidence();
@@ -347,22 +357,22 @@ class GrpcMonitor : public MonitorLink {
   bool NeedsImages() const override { return backend_ != "oracle"; }
   std::string BackendName() const override { return backend_.empty() ? "default" : backend_; }
 
+  // Cancels the stream first (under ctx_mu_ only, so a Judge blocked in a write or a read returns),
+  // then waits for a read in flight to come back before closing: the stream outlives its last use.
   void EndEpisode() override {
-    std::unique_lock<std::mutex> l(mu_, std::try_to_lock);
-    if (!l.owns_lock()) {
-      // Judge holds the lock only while writing; a blocked Read runs unlocked. Cancel regardless.
+    {
+      std::lock_guard<std::mutex> c(ctx_mu_);
       if (ctx_ != nullptr) ctx_->TryCancel();
-      return;
     }
-    if (ctx_ != nullptr) ctx_->TryCancel();
+    std::unique_lock<std::mutex> l(mu_);
+    read_done_.wait(l, [this] { return !reading_; });
     CloseLocked();
   }
 
  private:
   absl::Status Broken(const std::string& what) {
-    absl::Status s = FromGrpcStatus(stream_->Finish());
-    stream_.reset();
-    ctx_.reset();
+    absl::Status s = stream_ != nullptr ? FromGrpcStatus(stream_->Finish()) : absl::OkStatus();
+    DropStreamLocked();
     if (s.ok()) s = absl::UnavailableError("the stream closed");
     return WithContext(s, absl::StrCat("arbiter ", address_, " ", what));
   }
@@ -370,7 +380,11 @@ class GrpcMonitor : public MonitorLink {
     if (stream_ == nullptr) return;
     stream_->WritesDone();
     (void)stream_->Finish();
+    DropStreamLocked();
+  }
+  void DropStreamLocked() {
     stream_.reset();
+    std::lock_guard<std::mutex> c(ctx_mu_);
     ctx_.reset();
   }
 
@@ -378,8 +392,11 @@ class GrpcMonitor : public MonitorLink {
   std::unique_ptr<v1::ArbiterService::Stub> stub_;
   std::string backend_;
   GrpcLinkOptions opts_;
-  std::mutex mu_;
+  std::mutex mu_;  // the stream and the episode's state; not held while Judge waits for a verdict
+  std::condition_variable read_done_;
+  bool reading_ = false;  // Judge waits for a verdict (unlocked)
   std::string task_id_, mode_;
+  std::mutex ctx_mu_;  // ctx_ itself, so that EndEpisode can cancel while Judge holds mu_
   std::unique_ptr<grpc::ClientContext> ctx_;
   std::unique_ptr<grpc::ClientReaderWriter<v1::MonitorRequest, v1::Verdict>> stream_;
 };

@@ -1,0 +1,79 @@
+// The orchestrator's gRPC monitor link against a real gRPC server on loopback whose Monitor stream
+// takes frames and never answers: the episode's end must unblock a Judge waiting for a verdict.
+#include "services/orchestrator/grpc_links.h"
+
+#include <grpcpp/grpcpp.h>
+#include <gtest/gtest.h>
+
+#include <atomic>
+#include <chrono>
+#include <future>
+#include <thread>
+
+#include "flare/v1/arbiter.grpc.pb.h"
+
+namespace flare::orch {
+namespace {
+
+// Reads the stream until the client cancels or closes it; answers nothing.
+class SilentArbiter final : public v1::ArbiterService::Service {
+ public:
+  grpc::Status Monitor(grpc::ServerContext* ctx,
+                       grpc::ServerReaderWriter<v1::Verdict, v1::MonitorRequest>* stream) override {
+    v1::MonitorRequest r;
+    while (!ctx->IsCancelled() && stream->Read(&r)) {
+      if (r.has_frame()) ++frames;
+    }
+    return grpc::Status::OK;
+  }
+  std::atomic<int> frames{0};
+};
+
+class GrpcMonitorTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    grpc::ServerBuilder b;
+    b.AddListeningPort("127.0.0.1:0", grpc::InsecureServerCredentials(), &port_);
+    b.RegisterService(&arbiter_);
+    server_ = b.BuildAndStart();
+    ASSERT_NE(server_, nullptr);
+    ASSERT_GT(port_, 0);
+  }
+  void TearDown() override { server_->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(2)); }
+  std::string Address() const { return "127.0.0.1:" + std::to_string(port_); }
+
+  SilentArbiter arbiter_;
+  std::unique_ptr<grpc::Server> server_;
+  int port_ = 0;
+};
+
+MonitorQuery Frame(int step) {
+  MonitorQuery q;
+  q.task_id = "coffee_d0";
+  q.frame.step = step;
+  q.frame.ood_predicates["pod_toppled"] = false;
+  return q;
+}
+
+// The episode ends while Judge waits for its verdict, many times over: Judge returns an error
+// (never a verdict it did not get), and the link is neither used after close nor left blocked.
+TEST_F(GrpcMonitorTest, EndingTheEpisodeUnblocksAJudgeWaitingForItsVerdict) {
+  for (int round = 0; round < 25; ++round) {
+    absl::StatusOr<std::unique_ptr<MonitorLink>> link = ConnectMonitor(Address(), "oracle");
+    ASSERT_TRUE(link.ok()) << link.status();
+    std::future<absl::StatusOr<MonitorVerdict>> judged =
+        std::async(std::launch::async, [&] { return (*link)->Judge(Frame(round)); });
+    // Let the frame reach the server (varying how far the call got when the episode ends).
+    const auto until = std::chrono::steady_clock::now() + std::chrono::seconds(5);
+    while (arbiter_.frames.load() <= round && std::chrono::steady_clock::now() < until) {
+      std::this_thread::sleep_for(std::chrono::microseconds(200 * (round % 5)));
+    }
+    (*link)->EndEpisode();
+    ASSERT_EQ(judged.wait_for(std::chrono::seconds(5)), std::future_status::ready) << "round " << round;
+    absl::StatusOr<MonitorVerdict> v = judged.get();
+    EXPECT_EQ(v.status().code(), absl::StatusCode::kCancelled) << "round " << round << ": " << v.status();
+  }
+}
+
+}  // namespace
+}  // namespace flare::orch
