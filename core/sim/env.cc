@@ -74,11 +74,7 @@ absl::StatusOr<Pose> RobotHomeEefPose_W() {
       d->qpos[m->jnt_qposadr[j]] = kPandaQ0_rad[i];
     }
     mj_kinematics(m.get(), d.get());
-    Pose X;
-    X.p = Eigen::Vector3d(d->site_xpos[3 * site], d->site_xpos[3 * site + 1], d->site_xpos[3 * site + 2]);
-    Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>> R(d->site_xmat + 9 * site);
-    X.q = Eigen::Quaterniond(Eigen::Matrix3d(R)).normalized();
-    return new absl::StatusOr<Pose>(X);
+    return new absl::StatusOr<Pose>(SitePoseOf_W(d.get(), site));
   }();
   return *home;
 }

@@ -26,10 +26,10 @@ OscController::OscController(const mjModel* m, int site_id, std::array<int, 7> a
   M_full_.resize(m->nv, m->nv);
 }
 
-Pose OscController::SitePose_W(const mjData* d) const {
+Pose SitePoseOf_W(const mjData* d, int site_id) {
   Pose X;
-  X.p = Eigen::Vector3d(d->site_xpos[3 * site_id_], d->site_xpos[3 * site_id_ + 1], d->site_xpos[3 * site_id_ + 2]);
-  Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>> R(d->site_xmat + 9 * site_id_);
+  X.p = Eigen::Vector3d(d->site_xpos[3 * site_id], d->site_xpos[3 * site_id + 1], d->site_xpos[3 * site_id + 2]);
+  Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>> R(d->site_xmat + 9 * site_id);
   X.q = Eigen::Quaterniond(Eigen::Matrix3d(R)).normalized();
   return X;
 }

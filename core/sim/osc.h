@@ -11,6 +11,9 @@
 
 namespace flare::sim {
 
+// The world pose of site `site_id` in `d` (mj_kinematics-level quantities current).
+Pose SitePoseOf_W(const mjData* d, int site_id);
+
 struct OscGains {
   double kp_pos = 150.0;
   double kp_ori = 150.0;
@@ -32,7 +35,7 @@ class OscController {
   // Requires mj_forward-level quantities (positions, mass matrix) to be current.
   void ComputeTorques(const mjModel* m, mjData* d);
 
-  Pose SitePose_W(const mjData* d) const;
+  Pose SitePose_W(const mjData* d) const { return SitePoseOf_W(d, site_id_); }
 
  private:
   int site_id_;
