@@ -15,7 +15,7 @@ int RunTrain(const std::vector<std::string>& argv) {
                         {"data", "out", "backbone", "adapter", "rank", "alpha", "dropout", "steps", "batch", "lr",
                          "seed", "threads", "checkpoint_every", "eval_every", "hidden", "chunk", "max_demos",
                          "instruction", "reset_object", "lr_schedule", "obs_mode", "cameras", "image_size", "near_field_m", "head", "flow_steps"},
-                        {"no_resume", "own_action_norm"});
+                        {"no_resume", "own_action_norm", "object_axes"});
   if (!args.ok()) {
     std::fprintf(stderr, "flare train: %s\n", args.status().ToString().c_str());
     return 2;
@@ -34,6 +34,7 @@ int RunTrain(const std::vector<std::string>& argv) {
   for (absl::string_view c : absl::StrSplit(args->Get("cameras"), ',', absl::SkipEmpty())) o.model.cameras.emplace_back(c);
   o.resume = !args->Has("no_resume");
   o.own_action_norm = args->Has("own_action_norm");
+  o.model.object_axes = args->Has("object_axes");  // a new backbone only; an adapter takes its backbone's
   struct IntOpt {
     const char* key;
     int* out;
@@ -96,7 +97,7 @@ int RunTrain(const std::vector<std::string>& argv) {
 
 const CommandRegistrar kReg("train",
                             "train --data A.hdf5[,B.hdf5] --out DIR [--backbone DIR --adapter NAME --rank R] [--steps N] [--lr R --lr_schedule constant|cosine]\n"
-                            "                                 [--obs_mode low_dim|rgb --cameras A,B --image_size 84] [--near_field_m 0.02]\n"
+                            "                                 [--obs_mode low_dim|rgb --cameras A,B --image_size 84] [--near_field_m 0.02] [--object_axes]\n"
                             "                                 [--head regression|flow --flow_steps 10] [--own_action_norm]\n"
                             "                                 train the policy backbone, or a LoRA adapter on a frozen backbone",
                             &RunTrain);

@@ -110,6 +110,57 @@ TEST(FeaturesTest, NearFieldAppendsSaturatedRelativePositionsPerSlot) {
   for (int i = 15 + 19; i < c.FeatureDim(); ++i) EXPECT_EQ((*f)[i], 0.0f) << "unused slot " << i;
 }
 
+TEST(FeaturesTest, ObjectAxesGiveTiltTheSameForAFlippedAxis) {
+  ModelConfig c;
+  c.max_objects = 2;
+  c.object_axes = true;
+  auto o = Obs();
+  // The object lies on its side: turned 90 degrees about world x, so its z axis points along -y.
+  const double h = std::sqrt(0.5);
+  for (int k = 0; k < 4; ++k) o["object"][3 + k] = std::vector<double>{h, 0, 0, h}[k];
+  auto f = LowDimFeatures(o, 2, 0, true);
+  ASSERT_TRUE(f.ok()) << f.status();
+  ASSERT_EQ(static_cast<int>(f->size()), c.FeatureDim());
+  EXPECT_EQ(c.FeatureDim(), 15 + 16 * 2 + 6 + 6 * 2);
+  // The gripper's quaternion (1, 0, 0, 0) is a half turn about x: x axis along +x, z axis down.
+  const float* g = f->data() + 15 + 16 * 2;
+  EXPECT_NEAR(g[0], 1, 1e-6);
+  EXPECT_NEAR(g[5], -1, 1e-6);
+  const float* a = g + 6;  // xx, yy, zz, xy, xz, yz of the object's axis (0, -1, 0)
+  EXPECT_NEAR(a[1], 1, 1e-6);
+  EXPECT_NEAR(a[2], 0, 1e-6);
+  EXPECT_NEAR(a[5], 0, 1e-6);
+  for (int i = 0; i < 6; ++i) EXPECT_EQ(a[6 + i], 0.0f) << "unused slot " << i;
+  // Turned the other way (z axis along +y): the same features, as for a pod alike end to end.
+  o["object"][3] = -h;
+  auto flipped = LowDimFeatures(o, 2, 0, true);
+  ASSERT_TRUE(flipped.ok());
+  for (int i = 0; i < 6; ++i) EXPECT_NEAR((*flipped)[a - f->data() + i], a[i], 1e-6) << i;
+  // Without the option the vector is as before.
+  EXPECT_EQ(static_cast<int>(LowDimFeatures(o, 2).value().size()), 15 + 16 * 2);
+}
+
+TEST(FeaturesTest, ObjectAxesRoundTripAndMustBeABoolean) {
+  ModelConfig c;
+  c.max_objects = 1;
+  c.object_axes = true;
+  c.norm.obs_mean.assign(c.FeatureDim(), 0.0f);
+  c.norm.obs_std.assign(c.FeatureDim(), 1.0f);
+  c.norm.act_mean.assign(7, 0.0f);
+  c.norm.act_std.assign(7, 1.0f);
+  std::string text = ModelConfigToJson(c);
+  auto back = ParseModelConfig(text, "cfg");
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_TRUE(back->object_axes);
+  EXPECT_EQ(back->FeatureDim(), 15 + 16 + 6 + 6);
+  const std::string key = "\"object_axes\": true";
+  const size_t at = text.find(key);
+  ASSERT_NE(at, std::string::npos);
+  auto r = ParseModelConfig(text.replace(at, key.size(), "\"object_axes\": 1"), "cfg");
+  EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(r.status().message()), HasSubstr("object_axes must be true or false"));
+}
+
 ModelConfig ConfigWithNorm(const std::string& head, double near_field_m) {
   ModelConfig c;
   c.max_objects = 1;

@@ -151,6 +151,27 @@ TEST_F(TrainedModel, FlowHeadFitsTheDataAndAnObservationAlwaysGivesTheSameChunk)
   EXPECT_LT(err, 0.2);
 }
 
+TEST_F(TrainedModel, ABackboneWithObjectAxesKeepsThemForItsAdaptersAndInfers) {
+  const std::string dir = Fresh("axes");
+  TrainOptions o = SmallOptions(*data_, dir, 50);
+  o.model.object_axes = true;
+  ASSERT_TRUE(Train(o).ok());
+  TrainOptions a = SmallOptions(*shifted_, dir + "/adapters/shifted", 20);
+  a.backbone_dir = dir;
+  a.adapter_name = "shifted";
+  a.rank = 2;
+  a.alpha = 4;
+  ASSERT_TRUE(Train(a).ok());
+  auto policy = Policy::Load(dir);
+  ASSERT_TRUE(policy.ok()) << policy.status();
+  const ModelConfig& c = (*policy)->config();
+  EXPECT_TRUE(c.object_axes);
+  EXPECT_EQ(c.FeatureDim(), 15 + ModelConfig::PerObjectFeatures(c.near_field_m) * c.max_objects + 6 + 6 * c.max_objects);
+  auto res = (*policy)->Infer(Request("shifted", 0.0));
+  ASSERT_TRUE(res.ok()) << res.status();
+  EXPECT_EQ(res->chunk.size(), static_cast<size_t>(c.chunk));
+}
+
 TEST_F(TrainedModel, UnknownHeadIsRejectedBeforeAnyWork) {
   TrainOptions o = SmallOptions(*data_, Fresh("bad_head"), 10);
   o.model.head = "diffusion";

@@ -3,6 +3,7 @@
 #include <cctype>
 #include <cmath>
 
+#include "Eigen/Geometry"
 #include "absl/strings/str_cat.h"
 #include "core/policy/rgb_obs.h"
 #include "nlohmann/json.hpp"
@@ -16,6 +17,11 @@ double HeadingOfQuatXyzw(const double* q) {
   const double x = q[0], y = q[1], z = q[2], w = q[3];
   // The world-frame heading of the body's x axis: atan2(R10, R00).
   return std::atan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z));
+}
+
+std::array<double, 3> BodyAxisOfQuatXyzw(const double* q, int axis) {
+  const Eigen::Vector3d a = Eigen::Quaterniond(q[3], q[0], q[1], q[2]).normalized().toRotationMatrix().col(axis);
+  return {a.x(), a.y(), a.z()};
 }
 
 std::vector<std::string> ModelConfig::LoraTargets() {
@@ -67,6 +73,11 @@ absl::StatusOr<ModelConfig> ParseModelConfig(const std::string& json_text, const
     c.near_field_m = j["near_field_m"].get<double>();
     if (c.obs_mode == "rgb" && c.near_field_m > 0) return bad("near_field_m needs object poses (obs_mode low_dim)");
   }
+  if (j.contains("object_axes")) {
+    if (!j["object_axes"].is_boolean()) return bad(absl::StrCat("object_axes must be true or false (got ", j["object_axes"].dump(), ")"));
+    c.object_axes = j["object_axes"].get<bool>();
+    if (c.obs_mode == "rgb" && c.object_axes) return bad("object_axes needs object poses (obs_mode low_dim)");
+  }
   if (c.lang_dim % c.lang_heads != 0) return bad("lang_dim must be a multiple of lang_heads");
   if (!j.contains("normalization") || !j["normalization"].is_object()) return bad("missing normalization");
   const json& n = j["normalization"];
@@ -100,6 +111,7 @@ std::string ModelConfigToJson(const ModelConfig& c) {
              {{"obs_mean", c.norm.obs_mean}, {"obs_std", c.norm.obs_std},
               {"act_mean", c.norm.act_mean}, {"act_std", c.norm.act_std}}}};
   if (c.near_field_m > 0) j["near_field_m"] = c.near_field_m;
+  if (c.object_axes) j["object_axes"] = true;
   if (c.head == "flow") j["flow_steps"] = c.flow_steps;
   if (c.obs_mode == "rgb") {
     j["cameras"] = c.cameras;
@@ -109,7 +121,7 @@ std::string ModelConfigToJson(const ModelConfig& c) {
 }
 
 absl::StatusOr<std::vector<float>> LowDimFeatures(const std::map<std::string, std::vector<double>>& low_dim,
-                                                  int max_objects, double near_field_m) {
+                                                  int max_objects, double near_field_m, bool object_axes) {
   auto get = [&](const char* key, size_t size) -> absl::StatusOr<const std::vector<double>*> {
     auto it = low_dim.find(key);
     if (it == low_dim.end()) return absl::InvalidArgumentError(absl::StrCat("observation lacks low_dim key '", key, "'"));
@@ -142,7 +154,7 @@ absl::StatusOr<std::vector<float>> LowDimFeatures(const std::map<std::string, st
   }
   std::vector<float> f;
   const int per_object = ModelConfig::PerObjectFeatures(near_field_m);
-  f.reserve(15 + per_object * max_objects);
+  f.reserve(15 + per_object * max_objects + (object_axes ? ModelConfig::kGripperAxisFeatures + ModelConfig::kObjectAxisFeatures * max_objects : 0));
   for (double v : **pos) f.push_back(static_cast<float>(v));
   for (double v : **quat) f.push_back(static_cast<float>(v));
   for (double v : **grip) f.push_back(static_cast<float>(v));
@@ -168,6 +180,23 @@ absl::StatusOr<std::vector<float>> LowDimFeatures(const std::map<std::string, st
       }
     } else {
       f.insert(f.end(), per_object, 0.0f);
+    }
+  }
+  if (object_axes) {
+    const double* g = (**quat).data();
+    for (int axis : {0, 2}) {
+      const std::array<double, 3> a = BodyAxisOfQuatXyzw(g, axis);
+      for (int k = 0; k < 3; ++k) f.push_back(static_cast<float>(a[k]));
+    }
+    for (int i = 0; i < max_objects; ++i) {
+      if (i >= n_obj) {
+        f.insert(f.end(), ModelConfig::kObjectAxisFeatures, 0.0f);
+        continue;
+      }
+      const auto [x, y, z] = BodyAxisOfQuatXyzw(o.data() + 7 * i + 3, 2);
+      for (double v : {x * x, y * y, z * z, x * y, x * z, y * z}) {
+        f.push_back(static_cast<float>(v));
+      }
     }
   }
   return f;

@@ -3,6 +3,7 @@
 // and action normalisation that is stored with the model.
 #pragma once
 
+#include <array>
 #include <cstdint>
 #include <map>
 #include <string>
@@ -45,14 +46,23 @@ struct ModelConfig {
   // resolution where a grasp or an insertion needs it (docs/policy.md). 0 (configs without the key,
   // models trained before it existed) leaves the feature out.
   double near_field_m = 0;
+  // When true, the feature vector ends with the gripper's x and z axes in the world frame (6) and,
+  // per object slot, the outer product of the object's z axis with itself (its 6 distinct entries):
+  // how far an object is tilted and which way, unchanged when the axis flips (a pod is alike end to
+  // end) and continuous where a quaternion is not (docs/policy.md). False for models made before it.
+  bool object_axes = false;
   Normalizer norm;
 
   // Inputs the flow head adds to trunk.fc0: the noisy chunk (K x 7) and the flow time's sinusoidal
   // embedding (kFlowTimeFeatures); 0 for regression.
   static constexpr int kFlowTimeFeatures = 32;
   int FlowInputDim() const { return head == "flow" ? chunk * action_dim + kFlowTimeFeatures : 0; }
-  int FeatureDim() const { return 15 + PerObjectFeatures(near_field_m) * max_objects; }
+  int FeatureDim() const {
+    return 15 + PerObjectFeatures(near_field_m) * max_objects + (object_axes ? kGripperAxisFeatures + kObjectAxisFeatures * max_objects : 0);
+  }
   static int PerObjectFeatures(double near_field_m) { return near_field_m > 0 ? 19 : 16; }
+  static constexpr int kGripperAxisFeatures = 6;
+  static constexpr int kObjectAxisFeatures = 6;
   // Linear layers LoRA adapts (the trunk and the action head), PEFT module paths.
   static std::vector<std::string> LoraTargets();
 };
@@ -67,13 +77,17 @@ std::string ModelConfigToJson(const ModelConfig& config);
 // quaternion (4), position relative to the end effector (3) and sin/cos of 1x, 2x, 4x its yaw
 // relative to the gripper's (6), taken from `object` (7 values per object, as the simulator
 // concatenates them); with near_field_m > 0, then tanh(position relative to the end effector /
-// near_field_m) (3).
+// near_field_m) (3); with object_axes, after all slots, the gripper's x and z axes (world frame, 3
+// each) and per slot the entries xx, yy, zz, xy, xz, yz of a a^T for the object's z axis a (world
+// frame; zero in unused slots).
 // INVALID_ARGUMENT naming the key: missing, wrong size, more objects than slots, or non-finite values.
 absl::StatusOr<std::vector<float>> LowDimFeatures(const std::map<std::string, std::vector<double>>& low_dim,
-                                                  int max_objects, double near_field_m = 0);
+                                                  int max_objects, double near_field_m = 0, bool object_axes = false);
 
 // The world-frame yaw of a body's x axis, from a quaternion stored x, y, z, w (robomimic's order).
 double HeadingOfQuatXyzw(const double* q_xyzw);
+// A body's axis (0 x, 1 y, 2 z) in the world frame, from a quaternion stored x, y, z, w.
+std::array<double, 3> BodyAxisOfQuatXyzw(const double* q_xyzw, int axis);
 
 // Lower-cases, splits on anything that is not a letter or digit, and hashes each word (FNV-1a) into
 // [2, vocab_size); token 1 is a leading summary token; the result is padded with 0 to max_tokens

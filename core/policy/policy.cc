@@ -268,7 +268,7 @@ std::vector<absl::StatusOr<InferResult>> Policy::InferBatch(const std::vector<In
     }
     auto f = impl_->ts ? impl_->ts->Features(r.low_dim)
              : rgb     ? ProprioFeatures(r.low_dim)
-                       : LowDimFeatures(r.low_dim, c.max_objects, c.near_field_m);
+                       : LowDimFeatures(r.low_dim, c.max_objects, c.near_field_m, c.object_axes);
     if (!f.ok()) {
       results[i] = f.status();
       continue;

@@ -83,7 +83,7 @@ absl::Status LoadData(const TrainOptions& o, const ModelConfig& config, Data* d)
       const int64_t n = static_cast<int64_t>(rec->actions.size());
       for (int64_t t = 0; t < n; ++t) {
         const sim::Observation& obs = rec->observations[t];
-        auto f = config.obs_mode == "rgb" ? ProprioFeatures(obs.low_dim) : LowDimFeatures(obs.low_dim, config.max_objects, config.near_field_m);
+        auto f = config.obs_mode == "rgb" ? ProprioFeatures(obs.low_dim) : LowDimFeatures(obs.low_dim, config.max_objects, config.near_field_m, config.object_axes);
         if (!f.ok()) return absl::InvalidArgumentError(absl::StrCat(path, " ", names[i], " step ", t, ": ", f.status().message()));
         if (config.obs_mode == "rgb") {
           if (auto st = AppendCameraImages(obs.images, config, &s.images); !st.ok()) {
@@ -202,6 +202,9 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
   }
   if (o.model.near_field_m > 0 && o.model.obs_mode == "rgb") {
     return absl::InvalidArgumentError("near_field_m needs object poses (obs_mode low_dim)");
+  }
+  if (o.model.object_axes && o.model.obs_mode == "rgb") {
+    return absl::InvalidArgumentError("object_axes needs object poses (obs_mode low_dim)");
   }
   torch::set_num_threads(std::max(1, o.num_threads));
   const double t_start = NowS();
