@@ -127,10 +127,10 @@ int RunEval(const std::vector<std::string>& argv) {
   fo.security = *std::move(security);
   if (spec.trials < 1) return Fail(absl::InvalidArgumentError(absl::StrCat("--trials must be >= 1, got ", spec.trials)));
   for (orch::Method m : spec.methods) {
-    if (orch::MethodUsesMonitor(m) && m != orch::Method::kOracle && fo.arbiter_address.empty()) {
+    if (orch::MethodUsesMonitor(m) && !orch::MethodUsesOracle(m) && fo.arbiter_address.empty()) {
       return Fail(absl::InvalidArgumentError(absl::StrCat("method '", orch::MethodName(m),
                                                           "' needs an MLLM arbiter: pass --arbiter host:port "
-                                                          "(the oracle runs in-process only as method 'oracle')")));
+                                                          "(the oracle runs in-process only as methods 'oracle' and 'oracle_reset_only')")));
     }
   }
   for (const std::string& t : spec.task_ids) {
@@ -187,7 +187,8 @@ int RunEval(const std::vector<std::string>& argv) {
                                     "Success rate in % with the Wilson 95% interval, ", spec.trials,
                                     " trials per cell, seeds from base seed ", spec.base_seed,
                                     " (per task and trial, the same for every method).",
-                                    " The method 'oracle' decides resets from privileged simulator state.\n\n", table,
+                                    " The methods 'oracle' and 'oracle_reset_only' decide resets from privileged simulator state",
+                                    " (an upper bound on a monitor, not an MLLM).\n\n", table,
                                     "\n", detail);
   for (const auto& [path, content] :
        std::vector<std::pair<std::string, std::string>>{{spec.out_dir + "/report.md", report},
@@ -215,7 +216,7 @@ int RunEval(const std::vector<std::string>& argv) {
 }
 
 const CommandRegistrar kReg("eval",
-                            "eval --tasks T1,T2 --methods base,retry,flare,reset_only,oracle --trials N [--sim H:P,...] "
+                            "eval --tasks T1,T2 --methods base,retry,flare,reset_only,oracle,oracle_reset_only --trials N [--sim H:P,...] "
                             "[--policy H:P] [--arbiter H:P] [--out DIR] [--id ID] [--tls_ca PEM [--tls_server_name N] "
                             "[--tls_cert PEM --tls_key PEM]] [--auth_token_file F]  closed-loop evaluation",
                             &RunEval);

@@ -1,6 +1,7 @@
 // The orchestrator's gRPC monitor link against a real gRPC server on loopback whose Monitor stream
 // takes frames and never answers: the episode's end must unblock a Judge waiting for a verdict.
 #include "services/orchestrator/grpc_links.h"
+#include "services/orchestrator/farm_setup.h"
 
 #include <grpcpp/grpcpp.h>
 #include <gtest/gtest.h>
@@ -73,6 +74,29 @@ TEST_F(GrpcMonitorTest, EndingTheEpisodeUnblocksAJudgeWaitingForItsVerdict) {
     absl::StatusOr<MonitorVerdict> v = judged.get();
     EXPECT_EQ(v.status().code(), absl::StatusCode::kCancelled) << "round " << round << ": " << v.status();
   }
+}
+
+// Table 3's "reset only" on the oracle side: the base task adapter, every reset skill, and the oracle
+// in-process (no MLLM address needed).
+TEST(FarmSetupTest, OracleResetOnlyTakesTheBaseAdapterTheResetSkillsAndTheOracle) {
+  const std::vector<std::string> ids = {"coffee_d0", "coffee_d0_noperturb", "coffee_d0_reset_coffee_pod"};
+  absl::StatusOr<Method> m = ParseMethod("oracle_reset_only");
+  ASSERT_TRUE(m.ok()) << m.status();
+  EXPECT_EQ(*m, Method::kOracleResetOnly);
+  EXPECT_STREQ(MethodName(*m), "oracle_reset_only");
+  EXPECT_TRUE(MethodUsesMonitor(*m));
+  EXPECT_TRUE(MethodUsesOracle(*m));
+  EXPECT_FALSE(MethodUsesOracle(Method::kResetOnly));
+  absl::StatusOr<MethodAdapters> a = AdaptersFor("coffee_d0", *m, ids);
+  ASSERT_TRUE(a.ok()) << a.status();
+  EXPECT_EQ(a->task_adapter_id, "coffee_d0_noperturb");
+  EXPECT_EQ(a->reset_adapter_ids, (std::map<std::string, std::string>{{"coffee_pod", "coffee_d0_reset_coffee_pod"}}));
+  a = AdaptersFor("coffee_d0", Method::kOracle, ids);
+  ASSERT_TRUE(a.ok());
+  EXPECT_EQ(a->task_adapter_id, "coffee_d0");
+  a = AdaptersFor("coffee_d0", *m, {"coffee_d0"});
+  EXPECT_EQ(a.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(a.status().message().find("coffee_d0_noperturb"), std::string::npos) << a.status();
 }
 
 }  // namespace

@@ -21,19 +21,25 @@ const char* MethodName(Method m) {
     case Method::kFlare: return "flare";
     case Method::kResetOnly: return "reset_only";
     case Method::kOracle: return "oracle";
+    case Method::kOracleResetOnly: return "oracle_reset_only";
   }
   return "?";
 }
 
 absl::StatusOr<Method> ParseMethod(const std::string& name) {
-  for (Method m : {Method::kBase, Method::kRetry, Method::kFlare, Method::kResetOnly, Method::kOracle}) {
+  for (Method m : {Method::kBase, Method::kRetry, Method::kFlare, Method::kResetOnly, Method::kOracle,
+                   Method::kOracleResetOnly}) {
     if (name == MethodName(m)) return m;
   }
   return absl::InvalidArgumentError(
-      absl::StrCat("unknown method '", name, "' (known: base, retry, flare, reset_only, oracle)"));
+      absl::StrCat("unknown method '", name, "' (known: base, retry, flare, reset_only, oracle, oracle_reset_only)"));
 }
 
-bool MethodUsesMonitor(Method m) { return m == Method::kFlare || m == Method::kResetOnly || m == Method::kOracle; }
+bool MethodUsesMonitor(Method m) {
+  return m == Method::kFlare || m == Method::kResetOnly || m == Method::kOracle || m == Method::kOracleResetOnly;
+}
+
+bool MethodUsesOracle(Method m) { return m == Method::kOracle || m == Method::kOracleResetOnly; }
 
 const char* VerdictKindName(MonitorVerdict::Kind k) {
   switch (k) {

@@ -17,11 +17,13 @@
 namespace flare::orch {
 
 // The methods of the paper's tables.
-enum class Method { kBase, kRetry, kFlare, kResetOnly, kOracle };
+enum class Method { kBase, kRetry, kFlare, kResetOnly, kOracle, kOracleResetOnly };
 const char* MethodName(Method m);
 absl::StatusOr<Method> ParseMethod(const std::string& name);
 // Whether the method runs the monitor and reset skills.
 bool MethodUsesMonitor(Method m);
+// oracle and oracle_reset_only: the monitor is the oracle (privileged simulator state), never an MLLM.
+bool MethodUsesOracle(Method m);
 
 struct ScheduledFault {
   int step = 0;

@@ -66,7 +66,7 @@ absl::StatusOr<MethodAdapters> AdaptersFor(const std::string& task_id, Method me
                                            const std::vector<std::string>& ids) {
   auto has = [&](const std::string& id) { return std::find(ids.begin(), ids.end(), id) != ids.end(); };
   MethodAdapters a;
-  const bool base_family = method == Method::kBase || method == Method::kResetOnly;
+  const bool base_family = method == Method::kBase || method == Method::kResetOnly || method == Method::kOracleResetOnly;
   // The first name present wins: <task>_base or <task>_noperturb (trained without perturbation &
   // bridging); <task>_retry or <task> (trained with it).
   const std::vector<std::string> names = base_family
@@ -147,9 +147,9 @@ absl::StatusOr<FarmSetup> MakeFarm(const FarmOptions& o) {
     if (!cat.ok()) return cat.status();
     std::shared_ptr<const arbiter::TaskCatalog> catalog = *cat;
     setup.links.make_monitor = [catalog](Method m) -> absl::StatusOr<std::unique_ptr<MonitorLink>> {
-      if (m != Method::kOracle) {
+      if (!MethodUsesOracle(m)) {
         return absl::FailedPreconditionError(absl::StrCat(
-            "method '", MethodName(m), "' needs an MLLM arbiter (--arbiter host:port); only 'oracle' runs without one"));
+            "method '", MethodName(m), "' needs an MLLM arbiter (--arbiter host:port); only 'oracle' and 'oracle_reset_only' run without one"));
       }
       return std::unique_ptr<MonitorLink>(new OracleMonitor(catalog));
     };
@@ -157,10 +157,10 @@ absl::StatusOr<FarmSetup> MakeFarm(const FarmOptions& o) {
   } else {
     const std::string addr = o.arbiter_address, backend = o.arbiter_backend;
     setup.links.make_monitor = [addr, backend, link_options](Method m) {
-      return ConnectMonitor(addr, m == Method::kOracle ? "oracle" : backend, link_options);
+      return ConnectMonitor(addr, MethodUsesOracle(m) ? "oracle" : backend, link_options);
     };
     parts.push_back(absl::StrCat("monitor: gRPC (", addr, ", backend ", backend.empty() ? "default" : backend,
-                                 "; oracle for method oracle)"));
+                                 "; oracle for methods oracle and oracle_reset_only)"));
   }
   setup.description = absl::StrJoin(parts, "; ");
   return setup;

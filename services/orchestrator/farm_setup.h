@@ -34,7 +34,8 @@ struct FarmSetup {
 absl::StatusOr<FarmSetup> MakeFarm(const FarmOptions& options);
 
 // Each method's adapters for `task`, by the naming convention of the shipped models:
-//   base, reset_only -> <task>_base (or <task>_noperturb); retry, flare, oracle -> <task>_retry (or <task>);
+//   base, reset_only, oracle_reset_only -> <task>_base (or <task>_noperturb); retry, flare, oracle ->
+//   <task>_retry (or <task>);
 //   reset skills (monitored methods) -> every <task>_reset_<object>.
 // INVALID_ARGUMENT naming the missing adapter.
 absl::StatusOr<MethodAdapters> AdaptersFor(const std::string& task_id, Method method,

@@ -52,6 +52,7 @@ absl::StatusOr<Method> MethodFromProto(v1::Method m) {
     case v1::METHOD_FLARE: return Method::kFlare;
     case v1::METHOD_RESET_ONLY: return Method::kResetOnly;
     case v1::METHOD_ORACLE: return Method::kOracle;
+    case v1::METHOD_ORACLE_RESET_ONLY: return Method::kOracleResetOnly;
     default: return absl::InvalidArgumentError(absl::StrCat("method ", v1::Method_Name(m), " is not a method to run"));
   }
 }
@@ -63,6 +64,7 @@ v1::Method MethodToProto(Method m) {
     case Method::kFlare: return v1::METHOD_FLARE;
     case Method::kResetOnly: return v1::METHOD_RESET_ONLY;
     case Method::kOracle: return v1::METHOD_ORACLE;
+    case Method::kOracleResetOnly: return v1::METHOD_ORACLE_RESET_ONLY;
   }
   return v1::METHOD_UNSPECIFIED;
 }

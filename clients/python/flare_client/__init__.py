@@ -40,7 +40,7 @@ __all__ = ["Farm", "Fault", "Progress", "Rate", "Episode", "Step", "FlareError",
 
 METHODS = {"base": orchestrator_pb2.METHOD_BASE, "retry": orchestrator_pb2.METHOD_RETRY,
            "flare": orchestrator_pb2.METHOD_FLARE, "reset_only": orchestrator_pb2.METHOD_RESET_ONLY,
-           "oracle": orchestrator_pb2.METHOD_ORACLE}
+           "oracle": orchestrator_pb2.METHOD_ORACLE, "oracle_reset_only": orchestrator_pb2.METHOD_ORACLE_RESET_ONLY}
 _METHOD_NAMES = {v: k for k, v in METHODS.items()}
 _OUTCOMES = {orchestrator_pb2.EPISODE_OUTCOME_SUCCESS: "success", orchestrator_pb2.EPISODE_OUTCOME_FAILURE: "failure",
              orchestrator_pb2.EPISODE_OUTCOME_ERROR: "error"}
