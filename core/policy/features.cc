@@ -154,7 +154,7 @@ absl::StatusOr<std::vector<float>> LowDimFeatures(const std::map<std::string, st
   }
   std::vector<float> f;
   const int per_object = ModelConfig::PerObjectFeatures(near_field_m);
-  f.reserve(15 + per_object * max_objects + (object_axes ? ModelConfig::kGripperAxisFeatures + ModelConfig::kObjectAxisFeatures * max_objects : 0));
+  f.reserve(ModelConfig::LowDimFeatureDim(max_objects, near_field_m, object_axes));
   for (double v : **pos) f.push_back(static_cast<float>(v));
   for (double v : **quat) f.push_back(static_cast<float>(v));
   for (double v : **grip) f.push_back(static_cast<float>(v));

@@ -57,8 +57,11 @@ struct ModelConfig {
   // embedding (kFlowTimeFeatures); 0 for regression.
   static constexpr int kFlowTimeFeatures = 32;
   int FlowInputDim() const { return head == "flow" ? chunk * action_dim + kFlowTimeFeatures : 0; }
-  int FeatureDim() const {
-    return 15 + PerObjectFeatures(near_field_m) * max_objects + (object_axes ? kGripperAxisFeatures + kObjectAxisFeatures * max_objects : 0);
+  int FeatureDim() const { return LowDimFeatureDim(max_objects, near_field_m, object_axes); }
+  // The low_dim feature vector's length (LowDimFeatures below).
+  static int LowDimFeatureDim(int max_objects, double near_field_m, bool object_axes) {
+    return 15 + PerObjectFeatures(near_field_m) * max_objects +
+           (object_axes ? kGripperAxisFeatures + kObjectAxisFeatures * max_objects : 0);
   }
   static int PerObjectFeatures(double near_field_m) { return near_field_m > 0 ? 19 : 16; }
   static constexpr int kGripperAxisFeatures = 6;
