@@ -109,7 +109,6 @@ struct Env::Impl : public SceneQuery {
   std::map<std::string, int> free_qpos_of;  // object name -> qpos address of its free joint
   std::map<std::string, int> free_dof_of;
   std::map<std::string, Pose> initial_pose;
-  Pose home_eef_W;  // the grip site at the arm's home joints (kPandaQ0_rad, no noise)
   int step_count = 0;
   int drop_steps_remaining = 0;  // a drop fault holds the gripper open for this many steps
   std::vector<double>* control_log = nullptr;  // benchmark only
@@ -345,9 +344,8 @@ absl::StatusOr<std::unique_ptr<Env>> Env::Create(const TaskSpec& spec, const Env
   }
   impl->osc = std::make_unique<OscController>(mm, impl->site_id, impl->arm_dofs, impl->arm_qpos, impl->arm_act,
                                               kPandaQ0_rad);
-  absl::StatusOr<Pose> home = RobotHomeEefPose_W();
-  if (!home.ok()) return home.status();
-  impl->home_eef_W = *home;
+  // Checked once here, so that HomeEefPose_W can read it unchecked.
+  if (absl::StatusOr<Pose> home = RobotHomeEefPose_W(); !home.ok()) return home.status();
   auto env = std::unique_ptr<Env>(new Env(std::move(impl)));
   if (auto s = env->Reset(0); !s.ok()) return s;
   return env;
@@ -774,7 +772,7 @@ double Env::RestHeight_m(const std::string& object) const {
 }
 std::map<std::string, bool> Env::OodPredicates() const { return TaskOodPredicates(impl_->spec.kind, *impl_); }
 Pose Env::EefPose_W() const { return impl_->osc->SitePose_W(impl_->d.get()); }
-Pose Env::HomeEefPose_W() const { return impl_->home_eef_W; }
+Pose Env::HomeEefPose_W() const { return *RobotHomeEefPose_W(); }
 
 int Env::PhysicsOverflows() const {
   const mjData* d = impl_->d.get();
