@@ -25,10 +25,9 @@ int Fail(const absl::Status& s) {
 // to `size_xml` (the 5000 / 5000 that the models had until session 9), in the same run.
 absl::StatusOr<std::pair<double, double>> CreateSeconds(const sim::TaskSpec& spec, const std::string& size_xml) {
   sim::EnvOptions old_size;
-  old_size.model_xml_override = sim::BuildModel(spec).xml;
-  const size_t at = old_size.model_xml_override.find("<size ");
-  if (at == std::string::npos) return absl::InternalError("the task's model has no <size> element");
-  old_size.model_xml_override.replace(at, old_size.model_xml_override.find("/>", at) + 2 - at, size_xml);
+  auto xml = sim::WithSizeElement(sim::BuildModel(spec).xml, size_xml);
+  if (!xml.ok()) return xml.status();
+  old_size.model_xml_override = *std::move(xml);
   double own_s = 1e9, old_s = 1e9;
   for (int rep = 0; rep < 3; ++rep) {
     for (const sim::EnvOptions& o : {sim::EnvOptions{}, old_size}) {

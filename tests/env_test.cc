@@ -119,17 +119,22 @@ TEST(EnvTest, TheHomeGripSiteOfTheArmAloneIsEveryTasksHome) {
 TEST(EnvTest, AStepThatRunsOutOfContactRoomIsCounted) {
   auto spec = LoadTaskSpec(DefaultTaskConfigDir(), "stack_d0");
   ASSERT_TRUE(spec.ok());
-  std::string xml = BuildModel(*spec).xml;
-  const size_t at = xml.find("<size ");
-  ASSERT_NE(at, std::string::npos);
-  xml.replace(at, xml.find("/>", at) + 2 - at, "<size nconmax=\"2\" njmax=\"8\"/>");
+  auto xml = WithSizeElement(BuildModel(*spec).xml, "<size nconmax=\"2\" njmax=\"8\"/>");
+  ASSERT_TRUE(xml.ok()) << xml.status();
   EnvOptions opts;
-  opts.model_xml_override = xml;
+  opts.model_xml_override = *xml;
   auto env = Env::Create(*spec, opts);
   ASSERT_TRUE(env.ok()) << env.status();
   for (int t = 0; t < 5; ++t) ASSERT_TRUE(env->get()->Step(kHold).ok());
   EXPECT_GT((*env)->PhysicsOverflows(), 0);
   EXPECT_EQ(MakeEnv("stack_d0")->PhysicsOverflows(), 0);
+}
+
+TEST(ModelBuilderTest, ReplacingTheSizeElementOfAModelWithoutOneIsNotFound) {
+  auto xml = WithSizeElement("<mujoco><worldbody/></mujoco>", "<size nconmax=\"2\"/>");
+  EXPECT_EQ(xml.status().code(), absl::StatusCode::kNotFound);
+  auto unclosed = WithSizeElement("<mujoco><size nconmax=\"5\"", "<size nconmax=\"2\"/>");
+  EXPECT_EQ(unclosed.status().code(), absl::StatusCode::kNotFound);
 }
 
 TEST(EnvTest, RejectsNanActionNamingTheComponent) {

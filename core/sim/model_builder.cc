@@ -333,4 +333,12 @@ BuiltModel BuildModel(const TaskSpec& spec) {
   return out;
 }
 
+absl::StatusOr<std::string> WithSizeElement(std::string xml, std::string_view size_xml) {
+  const size_t at = xml.find("<size ");
+  const size_t end = at == std::string::npos ? at : xml.find("/>", at);
+  if (end == std::string::npos) return absl::NotFoundError("the model has no <size .../> element");
+  xml.replace(at, end + 2 - at, size_xml);
+  return xml;
+}
+
 }  // namespace flare::sim

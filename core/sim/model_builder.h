@@ -3,7 +3,10 @@
 #pragma once
 
 #include <string>
+#include <string_view>
 #include <vector>
+
+#include "absl/status/statusor.h"
 
 #include "core/sim/task_spec.h"
 
@@ -45,6 +48,10 @@ inline constexpr double kNeedleShaftCenter_m[3] = {0.0, 0.08, 0.0};
 inline constexpr double kNeedleShaftHalfLength_m = 0.06;
 
 BuiltModel BuildModel(const TaskSpec& spec);
+
+// `xml` (a BuildModel output) with its <size .../> element replaced by `size_xml`, for runs that
+// measure or exercise the contact and constraint room; NotFound when `xml` has no <size> element.
+absl::StatusOr<std::string> WithSizeElement(std::string xml, std::string_view size_xml);
 
 // The Panda alone on its base, no table or objects: for what depends on the arm only (the home
 // grip site, sim::RobotHomeEefPose_W).
