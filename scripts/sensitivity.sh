@@ -5,6 +5,9 @@
 # out/sensitivity/<task>/results.csv and sensitivity.png (plot: scripts/plot_sensitivity.py).
 #   scripts/sensitivity.sh TASK SRC.hdf5 MODEL_DIR [N demos, default 500] [trials, default 100]
 # Settings: FLARE_SETTINGS="r:t r:t ..." (default "15:0.5 45:0.5 90:0.5 45:0.25 45:1.0").
+# Extra flags: FLARE_AUGMENT_ARGS for `flare augment` (coffee_d0's shipped recipe:
+# "--perturb-prob 0.5 --held-object-tracking"), FLARE_TRAIN_ARGS for `flare train`. Two runs
+# with disjoint FLARE_SETTINGS may share the task's results.csv (one line is appended per setting).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 TASK=$1 SRC=$2 MODEL=$3 N=${4:-500} TRIALS=${5:-100}
@@ -18,10 +21,10 @@ for s in ${FLARE_SETTINGS:-15:0.5 45:0.5 90:0.5 45:0.25 45:1.0}; do
   if grep -q "^$r,$t," "$CSV"; then echo "r $r t $t: already measured"; continue; fi
   data=$OUT/aug_r${r}_t${t}.hdf5 adapter=${TASK}_r${r}_t${t}
   t0=$(date +%s.%N)
-  gen=$($BIN augment --src "$SRC" --out "$data" --n "$N" --seed 1 --workers 1 --quiet --overwrite --max-rot-deg "$r" --max-trans-m "$t" | head -1)
+  gen=$($BIN augment --src "$SRC" --out "$data" --n "$N" --seed 1 --workers 1 --quiet --overwrite --max-rot-deg "$r" --max-trans-m "$t" ${FLARE_AUGMENT_ARGS:-} | head -1)
   t1=$(date +%s.%N)
   $BIN train --data "$data" --backbone "$MODEL" --adapter "$adapter" --out "$MODEL/adapters/$adapter" \
-      --steps 6000 --batch 256 --lr 1e-3 --lr_schedule cosine --threads 1 --no_resume > "$OUT/train_r${r}_t${t}.log" 2>&1
+      --steps 6000 --batch 256 --lr 1e-3 --lr_schedule cosine --threads 1 --no_resume ${FLARE_TRAIN_ARGS:-} > "$OUT/train_r${r}_t${t}.log" 2>&1
   t2=$(date +%s.%N)
   roll=$($BIN rollout --task "$TASK" --model "$MODEL" --adapter "$adapter" --n "$TRIALS" --workers 1 2>/dev/null | tail -1)
   # "task T: A attempts, S successes, generation efficiency E% ..." and "... k/n successes, p% (Wilson 95% [lo, hi]) ..."
