@@ -30,6 +30,7 @@ flare_test(policy_lora_test flare_policy)
 flare_test(policy_runtime_test flare_policy)
 flare_test(policy_torchscript_test flare_policy)
 flare_test(policy_rgb_test flare_policy)
+flare_test(shipped_models_test flare_policy)
 
 # flare-policy: the thin gRPC front end and its binary.
 add_library(flare_policy_service STATIC services/policy/policy_service.cc)

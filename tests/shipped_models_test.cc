@@ -1,0 +1,87 @@
+// The model sets kept in the repository (models/) load as they are and do their job on the
+// simulator of this checkout: a change to the observation layout, the features or the task that
+// breaks a shipped model fails here rather than in a user's evaluation.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+
+#include "core/common/paths.h"
+#include "core/policy/policy.h"
+#include "core/policy/runner.h"
+#include "core/sim/env.h"
+#include "core/sim/task_spec.h"
+
+namespace flare::policy {
+namespace {
+
+std::unique_ptr<Policy> LoadShipped(const std::string& name) {
+  auto policy = Policy::Load(ProjectRoot() + "/models/" + name);
+  EXPECT_TRUE(policy.ok()) << policy.status();
+  return policy.ok() ? *std::move(policy) : nullptr;
+}
+
+const AdapterInfo* Find(const std::vector<AdapterInfo>& list, const std::string& id) {
+  auto it = std::find_if(list.begin(), list.end(), [&](const AdapterInfo& a) { return a.adapter_id == id; });
+  return it == list.end() ? nullptr : &*it;
+}
+
+// models/vla_lowdim_pod: the backbone pre-trained with the pod reset demos and the objects' tilt
+// (docs/reset.md, session 10), its coffee_d0 retry adapter and the learned pod reset skill.
+TEST(ShippedModels, ThePodSetHasTiltFeaturesTheCoffeeAdapterAndThePodSkill) {
+  auto policy = LoadShipped("vla_lowdim_pod");
+  ASSERT_NE(policy, nullptr);
+  EXPECT_TRUE(policy->config().object_axes);
+  const auto list = policy->ListAdapters();
+  ASSERT_EQ(list.size(), 2u);
+  const AdapterInfo* task = Find(list, "coffee_d0");
+  const AdapterInfo* pod = Find(list, "coffee_d0_reset_coffee_pod");
+  ASSERT_NE(task, nullptr);
+  ASSERT_NE(pod, nullptr);
+  EXPECT_EQ(task->rank, 16);
+  EXPECT_EQ(pod->rank, 32);
+  EXPECT_EQ(pod->reset_object, "coffee_pod");
+}
+
+// The pod skill infers from a scene with the pod knocked over (the topple fault of the
+// robustness runs), and its first action is finite and inside the action range.
+TEST(ShippedModels, ThePodSkillActsOnAToppledPod) {
+  auto policy = LoadShipped("vla_lowdim_pod");
+  ASSERT_NE(policy, nullptr);
+  auto spec = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), "coffee_d0");
+  ASSERT_TRUE(spec.ok()) << spec.status();
+  auto env = sim::Env::Create(*spec);
+  ASSERT_TRUE(env.ok()) << env.status();
+  ASSERT_TRUE((*env)->Reset(7).ok());
+  sim::Fault topple;
+  topple.kind = sim::FaultKind::kToppleObject;
+  topple.object = "coffee_pod";
+  topple.seed = 7;
+  ASSERT_TRUE((*env)->InjectFault(topple).ok());
+  PolicyRunner runner(policy.get(), "coffee_d0_reset_coffee_pod", "");
+  auto a = runner.Act((*env)->Observe(false));
+  ASSERT_TRUE(a.ok()) << a.status();
+  for (double x : *a) {
+    EXPECT_TRUE(std::isfinite(x));
+    EXPECT_LE(std::abs(x), 1.0 + 1e-9);
+  }
+}
+
+// Its coffee_d0 retry adapter succeeds 71/100 under `flare rollout` (docs/reset.md); on these
+// four seeds it succeeds at least twice (3 of 4 when this test was written).
+TEST(ShippedModels, ThePodSetsCoffeeAdapterStillDoesTheTask) {
+  auto policy = LoadShipped("vla_lowdim_pod");
+  ASSERT_NE(policy, nullptr);
+  auto spec = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), "coffee_d0");
+  ASSERT_TRUE(spec.ok()) << spec.status();
+  RolloutOptions o;
+  o.adapter_id = "coffee_d0";
+  o.n = 4;
+  o.workers = 2;
+  auto report = RunRollouts(policy.get(), *spec, o);
+  ASSERT_TRUE(report.ok()) << report.status();
+  EXPECT_GE(report->successes, 2);
+}
+
+}  // namespace
+}  // namespace flare::policy
