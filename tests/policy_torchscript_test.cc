@@ -249,6 +249,31 @@ TEST_F(TorchScriptPolicy, FlareLowDimFeaturesFeedTheModule) {
   EXPECT_THAT((*policy)->RequiredLowDimKeys(), ::testing::Contains("robot0_gripper_qpos"));
 }
 
+// near_field_m and object_axes give a TorchScript module the same features as a native model.
+TEST_F(TorchScriptPolicy, FlareLowDimNearFieldAndTiltFeaturesFeedTheModule) {
+  const std::string dir = Fresh("m");
+  ModelConfig c;
+  c.max_objects = 1;
+  c.near_field_m = 0.02;
+  c.object_axes = true;
+  const int F = c.FeatureDim();
+  ASSERT_EQ(F, 15 + 19 + 6 + 6);
+  UserModel u = SaveUserPolicy(dir + "/model.pt", F);
+  WriteText(dir + "/" + kModelConfigFile, absl::StrCat(R"({"format": "torchscript", "chunk": )", kChunk,
+                                                       R"(, "max_objects": 1, "near_field_m": 0.02, "object_axes": true})"));
+  auto policy = Policy::Load(dir);
+  ASSERT_TRUE(policy.ok()) << policy.status();
+  EXPECT_EQ((*policy)->config().FeatureDim(), F);
+  InferRequest r = Request(kBaseAdapterId, 0.1);
+  r.low_dim["robot0_eef_quat"] = {0, 0, 0.2, 0.98};
+  r.low_dim["robot0_gripper_qpos"] = {0.02, -0.02};
+  auto f = LowDimFeatures(r.low_dim, 1, 0.02, true);
+  ASSERT_TRUE(f.ok()) << f.status();
+  auto res = (*policy)->Infer(r);
+  ASSERT_TRUE(res.ok()) << res.status();
+  ExpectNear(Flat(*res), ByHand(u, std::vector<double>(f->begin(), f->end()), r.instruction));
+}
+
 TEST_F(TorchScriptPolicy, LoraAdapterAddsScaledLowRankUpdateOfTheNamedLinear) {
   UserModel u;
   const std::string dir = MakeModel("m", &u);
@@ -367,6 +392,9 @@ TEST_F(TorchScriptPolicy, MalformedConfigNamesTheField) {
            {R"({"format": "torchscript", "chunk": 2, "features": "concat"})", "needs low_dim_keys"},
            {R"({"format": "torchscript", "chunk": 2, "module_file": "../x.pt"})", "plain file name"},
            {R"({"format": "torchscript", "chunk": 2, "chunks": 3})", "unknown field 'chunks'"},
+           {R"({"format": "torchscript", "chunk": 2, "near_field_m": -0.1})", "near_field_m must be a number in [0, 1]"},
+           {R"({"format": "torchscript", "chunk": 2, "object_axes": 1})", "object_axes must be true or false"},
+           {ConcatConfig(R"(, "object_axes": true)"), "object_axes is only for features \"flare_low_dim\""},
            {ConcatConfig(R"(, "normalization": {"obs_mean": [0]})"), "normalization.obs_mean must be a list of 17"},
        }) {
     WriteText(dir + "/" + kModelConfigFile, c.config);

@@ -77,9 +77,10 @@ absl::StatusOr<TorchScriptConfig> ParseTorchScriptConfig(const std::string& json
     return bad(absl::StrCat("not valid JSON: ", e.what()));
   }
   if (!j.is_object()) return bad("not a JSON object");
-  static const std::set<std::string> kKnown = {"format",     "module_file", "chunk",      "action_dim",
-                                               "features",   "max_objects", "low_dim_keys", "vocab_size",
-                                               "max_tokens", "normalization", "description"};
+  static const std::set<std::string> kKnown = {"format",       "module_file", "chunk",        "action_dim",
+                                               "features",     "max_objects", "near_field_m", "object_axes",
+                                               "low_dim_keys", "vocab_size",  "max_tokens",   "normalization",
+                                               "description"};
   for (const auto& [k, v] : j.items()) {
     if (!kKnown.count(k)) return bad(absl::StrCat("unknown field '", k, "' (known: ", absl::StrJoin(kKnown, ", "), ")"));
   }
@@ -120,9 +121,22 @@ absl::StatusOr<TorchScriptConfig> ParseTorchScriptConfig(const std::string& json
   if (c.features == "flare_low_dim") {
     if (j.contains("low_dim_keys")) return bad("low_dim_keys is only for features \"concat\"");
     if (auto s = get_int("max_objects", 1, 16, false, &m.max_objects); !s.ok()) return s;
+    // The same near-field and tilt features as the native models' (ParseModelConfig's ranges).
+    if (j.contains("near_field_m")) {
+      if (!j["near_field_m"].is_number() || !(j["near_field_m"].get<double>() >= 0) || j["near_field_m"].get<double>() > 1) {
+        return bad(absl::StrCat("near_field_m must be a number in [0, 1] metres (got ", j["near_field_m"].dump(), ")"));
+      }
+      m.near_field_m = j["near_field_m"].get<double>();
+    }
+    if (j.contains("object_axes")) {
+      if (!j["object_axes"].is_boolean()) return bad(absl::StrCat("object_axes must be true or false (got ", j["object_axes"].dump(), ")"));
+      m.object_axes = j["object_axes"].get<bool>();
+    }
     c.feature_dim = m.FeatureDim();
   } else {
-    if (j.contains("max_objects")) return bad("max_objects is only for features \"flare_low_dim\"");
+    for (const char* key : {"max_objects", "near_field_m", "object_axes"}) {
+      if (j.contains(key)) return bad(absl::StrCat(key, " is only for features \"flare_low_dim\""));
+    }
     if (!j.contains("low_dim_keys") || !j["low_dim_keys"].is_array() || j["low_dim_keys"].empty()) {
       return bad("features \"concat\" needs low_dim_keys: a non-empty list of {\"key\", \"size\"[, \"pad\"]}");
     }
@@ -246,7 +260,9 @@ std::map<std::string, std::pair<int64_t, int64_t>> TorchScriptModel::LinearShape
 
 absl::StatusOr<std::vector<float>> TorchScriptModel::Features(
     const std::map<std::string, std::vector<double>>& low_dim) const {
-  if (spec_.features == "flare_low_dim") return LowDimFeatures(low_dim, spec_.model.max_objects);
+  if (spec_.features == "flare_low_dim") {
+    return LowDimFeatures(low_dim, spec_.model.max_objects, spec_.model.near_field_m, spec_.model.object_axes);
+  }
   std::vector<float> f;
   f.reserve(spec_.feature_dim);
   for (const LowDimKeySpec& k : spec_.keys) {
