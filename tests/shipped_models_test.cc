@@ -27,18 +27,21 @@ const AdapterInfo* Find(const std::vector<AdapterInfo>& list, const std::string&
 }
 
 // models/vla_lowdim_pod: the backbone pre-trained with the pod reset demos and the objects' tilt
-// (docs/reset.md, session 10), its coffee_d0 retry adapter and the learned pod reset skill.
-TEST(ShippedModels, ThePodSetHasTiltFeaturesTheCoffeeAdapterAndThePodSkill) {
+// (docs/reset.md, session 10), its coffee_d0 retry and base adapters and the learned pod reset skill.
+TEST(ShippedModels, ThePodSetHasTiltFeaturesTheCoffeeAdaptersAndThePodSkill) {
   auto policy = LoadShipped("vla_lowdim_pod");
   ASSERT_NE(policy, nullptr);
   EXPECT_TRUE(policy->config().object_axes);
   const auto list = policy->ListAdapters();
-  ASSERT_EQ(list.size(), 2u);
+  ASSERT_EQ(list.size(), 3u);
   const AdapterInfo* task = Find(list, "coffee_d0");
+  const AdapterInfo* base = Find(list, "coffee_d0_noperturb");
   const AdapterInfo* pod = Find(list, "coffee_d0_reset_coffee_pod");
   ASSERT_NE(task, nullptr);
+  ASSERT_NE(base, nullptr);
   ASSERT_NE(pod, nullptr);
   EXPECT_EQ(task->rank, 16);
+  EXPECT_EQ(base->rank, 16);
   EXPECT_EQ(pod->rank, 32);
   EXPECT_EQ(pod->reset_object, "coffee_pod");
 }
