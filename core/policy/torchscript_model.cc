@@ -121,17 +121,8 @@ absl::StatusOr<TorchScriptConfig> ParseTorchScriptConfig(const std::string& json
   if (c.features == "flare_low_dim") {
     if (j.contains("low_dim_keys")) return bad("low_dim_keys is only for features \"concat\"");
     if (auto s = get_int("max_objects", 1, 16, false, &m.max_objects); !s.ok()) return s;
-    // The same near-field and tilt features as the native models' (ParseModelConfig's ranges).
-    if (j.contains("near_field_m")) {
-      if (!j["near_field_m"].is_number() || !(j["near_field_m"].get<double>() >= 0) || j["near_field_m"].get<double>() > 1) {
-        return bad(absl::StrCat("near_field_m must be a number in [0, 1] metres (got ", j["near_field_m"].dump(), ")"));
-      }
-      m.near_field_m = j["near_field_m"].get<double>();
-    }
-    if (j.contains("object_axes")) {
-      if (!j["object_axes"].is_boolean()) return bad(absl::StrCat("object_axes must be true or false (got ", j["object_axes"].dump(), ")"));
-      m.object_axes = j["object_axes"].get<bool>();
-    }
+    // The same near-field and tilt features as the native models'.
+    if (auto s = ParseLowDimFeatureOptions(json_text, source, &m); !s.ok()) return s;
     c.feature_dim = m.FeatureDim();
   } else {
     for (const char* key : {"max_objects", "near_field_m", "object_axes"}) {
