@@ -28,15 +28,8 @@ std::vector<std::string> ModelConfig::LoraTargets() {
   return {"trunk.fc0", "trunk.fc1", "head.fc0", "head.out"};
 }
 
-absl::Status ParseLowDimFeatureOptions(const std::string& json_text, const std::string& source, ModelConfig* c) {
+absl::Status ParseLowDimFeatureOptions(const nlohmann::json& j, const std::string& source, ModelConfig* c) {
   auto bad = [&](const std::string& what) { return absl::InvalidArgumentError(absl::StrCat(source, ": ", what)); };
-  json j;
-  try {
-    j = json::parse(json_text);
-  } catch (const json::exception& e) {
-    return bad(absl::StrCat("not valid JSON: ", e.what()));
-  }
-  if (!j.is_object()) return bad("not a JSON object");
   if (j.contains("near_field_m")) {
     if (!j["near_field_m"].is_number() || !(j["near_field_m"].get<double>() >= 0) || j["near_field_m"].get<double>() > 1) {
       return bad(absl::StrCat("near_field_m must be a number in [0, 1] metres (got ", j["near_field_m"].dump(), ")"));
@@ -88,7 +81,7 @@ absl::StatusOr<ModelConfig> ParseModelConfig(const std::string& json_text, const
   if (c.head == "flow") {
     if (auto s = get_int("flow_steps", 1, 1000, &c.flow_steps); !s.ok()) return s;
   }
-  if (auto s = ParseLowDimFeatureOptions(json_text, source, &c); !s.ok()) return s;
+  if (auto s = ParseLowDimFeatureOptions(j, source, &c); !s.ok()) return s;
   if (c.obs_mode == "rgb" && c.near_field_m > 0) return bad("near_field_m needs object poses (obs_mode low_dim)");
   if (c.obs_mode == "rgb" && c.object_axes) return bad("object_axes needs object poses (obs_mode low_dim)");
   if (c.lang_dim % c.lang_heads != 0) return bad("lang_dim must be a multiple of lang_heads");

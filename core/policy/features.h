@@ -11,6 +11,7 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "nlohmann/json_fwd.hpp"
 
 namespace flare::policy {
 
@@ -74,10 +75,10 @@ struct ModelConfig {
 // or normalisation vectors whose sizes disagree with FeatureDim()/action_dim or hold std <= 0.
 absl::StatusOr<ModelConfig> ParseModelConfig(const std::string& json_text, const std::string& source);
 std::string ModelConfigToJson(const ModelConfig& config);
-// Reads a config's optional near_field_m and object_axes (the low_dim layout's options) into
-// `config`: INVALID_ARGUMENT naming the field when one is out of range or of the wrong type. Shared
-// by native and TorchScript model configs.
-absl::Status ParseLowDimFeatureOptions(const std::string& json_text, const std::string& source, ModelConfig* config);
+// Reads the optional near_field_m and object_axes (the low_dim layout's options) of a parsed
+// config object into `config`: INVALID_ARGUMENT naming `source` and the field when one is out of
+// range or of the wrong type. Shared by native and TorchScript model configs.
+absl::Status ParseLowDimFeatureOptions(const nlohmann::json& config_json, const std::string& source, ModelConfig* config);
 
 // The low_dim feature vector: robot0_eef_pos (3), robot0_eef_quat (4), robot0_gripper_qpos (2), the
 // gripper's heading as sin/cos of 1x, 2x, 4x its yaw (6), then per object slot its position (3),

@@ -122,7 +122,7 @@ absl::StatusOr<TorchScriptConfig> ParseTorchScriptConfig(const std::string& json
     if (j.contains("low_dim_keys")) return bad("low_dim_keys is only for features \"concat\"");
     if (auto s = get_int("max_objects", 1, 16, false, &m.max_objects); !s.ok()) return s;
     // The same near-field and tilt features as the native models'.
-    if (auto s = ParseLowDimFeatureOptions(json_text, source, &m); !s.ok()) return s;
+    if (auto s = ParseLowDimFeatureOptions(j, source, &m); !s.ok()) return s;
     c.feature_dim = m.FeatureDim();
   } else {
     for (const char* key : {"max_objects", "near_field_m", "object_axes"}) {
