@@ -61,8 +61,8 @@ int RunEval(const std::vector<std::string>& argv) {
                         {"tasks", "methods", "trials", "sim", "policy", "arbiter", "arbiter-backend", "models", "out",
                          "id", "concurrency", "seed", "videos", "fault", "replan", "monitor-every", "confirm",
                          "reset-budget", "max-resets", "config_dir", "horizon", "tls_ca", "tls_cert", "tls_key",
-                         "tls_server_name", "auth_token_file"},
-                        {"lockstep"});
+                         "tls_server_name", "auth_token_file", "monitor-timing"},
+                        {});
   if (!args.ok()) return Fail(args.status());
   orch::EvalSpec spec;
   spec.task_ids = SplitList(args->Get("tasks", "stack_d0"));
@@ -95,7 +95,9 @@ int RunEval(const std::vector<std::string>& argv) {
   spec.runner.confirm_verdicts = *confirm;
   spec.runner.reset_budget_steps = *budget;
   spec.runner.max_resets = *max_resets;
-  spec.runner.monitor_lockstep = args->Has("lockstep");
+  absl::StatusOr<orch::MonitorTiming> timing = orch::ParseMonitorTiming(args->Get("monitor-timing", "auto"));
+  if (!timing.ok()) return Fail(timing.status());
+  spec.runner.monitor_timing = *timing;
   if (args->Has("fault")) {
     for (const std::string& f : SplitList(args->Get("fault"))) {
       absl::StatusOr<orch::ScheduledFault> sf = ParseFault(f);
@@ -218,7 +220,8 @@ int RunEval(const std::vector<std::string>& argv) {
 const CommandRegistrar kReg("eval",
                             "eval --tasks T1,T2 --methods base,retry,flare,reset_only,oracle,oracle_reset_only --trials N [--sim H:P,...] "
                             "[--policy H:P] [--arbiter H:P] [--out DIR] [--id ID] [--tls_ca PEM [--tls_server_name N] "
-                            "[--tls_cert PEM --tls_key PEM]] [--auth_token_file F]  closed-loop evaluation",
+                            "[--tls_cert PEM --tls_key PEM]] [--auth_token_file F] [--monitor-timing auto|lockstep|async]  "
+                            "closed-loop evaluation",
                             &RunEval);
 
 }  // namespace

@@ -31,7 +31,7 @@ EpisodeSpec Spec(const std::string& task, Method m) {
 
 RunnerOptions Lockstep() {
   RunnerOptions o;
-  o.monitor_lockstep = true;
+  o.monitor_timing = MonitorTiming::kLockstep;
   o.monitor_timeout_s = 120;  // lockstep waits for every verdict, however loaded the machine is
   o.monitor_every_steps = 5;
   o.confirm_verdicts = 2;
@@ -84,6 +84,57 @@ TEST(EpisodeTest, ConfirmedVerdictSwapsToTheResetAdapterAndBack) {
   // The monitor was asked "is the scene valid" while the reset ran.
   EXPECT_FALSE(monitor.resetting_seen[2]);
   EXPECT_TRUE(monitor.resetting_seen[3]);
+}
+
+TEST(EpisodeTest, OracleMethodsWaitForEachVerdictByDefault) {
+  InProcessSim sim(sim::DefaultTaskConfigDir());
+  ExpertPolicy policy(&sim);
+  // Slow verdicts: were control not to wait, they would count steps after their frames.
+  ScriptedMonitor monitor({Verdict(K::kContinue), Verdict(K::kReset, "cubeA"), Verdict(K::kReset, "cubeA"),
+                           Verdict(K::kSceneValid), Verdict(K::kSceneValid), Verdict(K::kContinue)},
+                          /*delay_s=*/0.02);
+  RunnerOptions o;  // monitor_timing: auto
+  o.monitor_timeout_s = 120;
+  absl::StatusOr<EpisodeOutcome> out =
+      RunEpisode(Spec("stack_d0", Method::kOracle), Task("stack_d0"), sim, policy, &monitor, o);
+  ASSERT_TRUE(out.ok()) << out.status();
+  ASSERT_GE(out->events.size(), 4u);
+  EXPECT_EQ(out->events[1].trigger, Trigger::kOodConfirmed);
+  EXPECT_EQ(out->events[1].sim_step, 10);
+  EXPECT_EQ(out->events[3].trigger, Trigger::kSceneValid);
+  EXPECT_EQ(out->events[3].sim_step, 20);
+}
+
+TEST(EpisodeTest, MllmMethodsCountAVerdictFromTheStepItArrivesAtByDefault) {
+  InProcessSim sim(sim::DefaultTaskConfigDir());
+  ExpertPolicy policy(&sim);
+  // Each verdict takes 0.2 s: the two that confirm a reset come back 0.4 s or more into the
+  // episode, many control steps after the frame at step 10 that lockstep would have used.
+  ScriptedMonitor monitor({Verdict(K::kReset, "cubeA"), Verdict(K::kReset, "cubeA"), Verdict(K::kContinue)},
+                          /*delay_s=*/0.2);
+  RunnerOptions o;  // monitor_timing: auto
+  o.monitor_timeout_s = 120;
+  absl::StatusOr<EpisodeOutcome> out =
+      RunEpisode(Spec("stack_d0", Method::kFlare), Task("stack_d0"), sim, policy, &monitor, o);
+  ASSERT_TRUE(out.ok()) << out.status();
+  for (const FsmEvent& e : out->events) {
+    if (e.trigger == Trigger::kOodConfirmed) EXPECT_GT(e.sim_step, 10);
+  }
+  // Control did not wait: far fewer verdicts than frames.
+  EXPECT_LT(out->monitor_ms.size(), static_cast<size_t>(out->steps / o.monitor_every_steps));
+}
+
+TEST(EpisodeTest, MonitorTimingNamesRoundTripAndUnknownOnesAreRejected) {
+  for (MonitorTiming t : {MonitorTiming::kAuto, MonitorTiming::kLockstep, MonitorTiming::kAsync}) {
+    absl::StatusOr<MonitorTiming> back = ParseMonitorTiming(MonitorTimingName(t));
+    ASSERT_TRUE(back.ok()) << back.status();
+    EXPECT_EQ(*back, t);
+  }
+  EXPECT_EQ(ParseMonitorTiming("sync").status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_TRUE(MonitorWaitsForVerdicts(MonitorTiming::kAuto, Method::kOracleResetOnly));
+  EXPECT_FALSE(MonitorWaitsForVerdicts(MonitorTiming::kAuto, Method::kResetOnly));
+  EXPECT_TRUE(MonitorWaitsForVerdicts(MonitorTiming::kLockstep, Method::kFlare));
+  EXPECT_FALSE(MonitorWaitsForVerdicts(MonitorTiming::kAsync, Method::kOracle));
 }
 
 TEST(EpisodeTest, ASingleVerdictDoesNotTriggerAReset) {

@@ -74,8 +74,11 @@ class DyingSim : public SimLink {
 // Answers the i-th judged frame with script[i] (the last entry repeats).
 class ScriptedMonitor : public MonitorLink {
  public:
-  explicit ScriptedMonitor(std::vector<MonitorVerdict> script) : script_(std::move(script)) {}
+  // Each verdict takes `delay_s` to come back (0: at once).
+  explicit ScriptedMonitor(std::vector<MonitorVerdict> script, double delay_s = 0)
+      : script_(std::move(script)), delay_s_(delay_s) {}
   absl::StatusOr<MonitorVerdict> Judge(const MonitorQuery& q) override {
+    if (delay_s_ > 0) std::this_thread::sleep_for(std::chrono::duration<double>(delay_s_));
     std::lock_guard<std::mutex> l(mu_);
     resetting_seen.push_back(q.resetting);
     const size_t i = std::min(calls_++, script_.size() - 1);
@@ -88,6 +91,7 @@ class ScriptedMonitor : public MonitorLink {
 
  private:
   std::vector<MonitorVerdict> script_;
+  double delay_s_ = 0;
   size_t calls_ = 0;
 };
 

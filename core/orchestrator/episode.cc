@@ -41,6 +41,27 @@ bool MethodUsesMonitor(Method m) {
 
 bool MethodUsesOracle(Method m) { return m == Method::kOracle || m == Method::kOracleResetOnly; }
 
+const char* MonitorTimingName(MonitorTiming t) {
+  switch (t) {
+    case MonitorTiming::kAuto: return "auto";
+    case MonitorTiming::kLockstep: return "lockstep";
+    case MonitorTiming::kAsync: return "async";
+  }
+  return "?";
+}
+
+absl::StatusOr<MonitorTiming> ParseMonitorTiming(const std::string& name) {
+  for (MonitorTiming t : {MonitorTiming::kAuto, MonitorTiming::kLockstep, MonitorTiming::kAsync}) {
+    if (name == MonitorTimingName(t)) return t;
+  }
+  return absl::InvalidArgumentError(absl::StrCat("unknown monitor timing '", name, "' (known: auto, lockstep, async)"));
+}
+
+bool MonitorWaitsForVerdicts(MonitorTiming timing, Method m) {
+  if (timing == MonitorTiming::kAuto) return MethodUsesOracle(m);
+  return timing == MonitorTiming::kLockstep;
+}
+
 const char* VerdictKindName(MonitorVerdict::Kind k) {
   switch (k) {
     case MonitorVerdict::Kind::kContinue: return "continue";
@@ -181,6 +202,7 @@ absl::StatusOr<EpisodeOutcome> RunEpisode(const EpisodeSpec& spec, const sim::Ta
   std::string last_verdict;
 
   const bool use_monitor = monitor != nullptr && MethodUsesMonitor(spec.method);
+  const bool lockstep = MonitorWaitsForVerdicts(options.monitor_timing, spec.method);
   std::optional<AsyncMonitor> mon;
   if (use_monitor) mon.emplace(*monitor);
   // On every way out: end the links' episode first (unblocks a monitor call in flight), then stop
@@ -232,7 +254,7 @@ absl::StatusOr<EpisodeOutcome> RunEpisode(const EpisodeSpec& spec, const sim::Ta
         q.resetting = fsm.mode() == Mode::kReset;
         q.reset_object = fsm.reset_object();
         mon->Submit(std::move(q), epoch);
-        if (options.monitor_lockstep && !mon->WaitIdle(options.monitor_timeout_s)) out.monitor_unavailable = true;
+        if (lockstep && !mon->WaitIdle(options.monitor_timeout_s)) out.monitor_unavailable = true;
       }
       if (mon->OutstandingS() > options.monitor_timeout_s) out.monitor_unavailable = true;
       for (AsyncMonitor::Result& r : mon->Poll()) {

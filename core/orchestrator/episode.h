@@ -41,6 +41,18 @@ struct EpisodeSpec {
   std::vector<ScheduledFault> faults;
 };
 
+// kAsync: control never waits for the monitor; a verdict counts from the step it arrives at, so
+// where a reset starts depends on how fast the machine is, and reruns of an episode differ.
+// kLockstep: control waits for each frame's verdict (up to monitor_timeout_s) and it counts from the
+// frame's own step: episodes repeat exactly. kAuto: lockstep for the oracle methods (their verdicts
+// take microseconds and are an upper bound, so waiting costs nothing and their rows repeat trial for
+// trial), async for the MLLM methods, whose latency is part of what they are measured on.
+enum class MonitorTiming { kAuto, kLockstep, kAsync };
+const char* MonitorTimingName(MonitorTiming t);
+absl::StatusOr<MonitorTiming> ParseMonitorTiming(const std::string& name);
+// Whether a method's episodes wait for each verdict under `timing`.
+bool MonitorWaitsForVerdicts(MonitorTiming timing, Method m);
+
 struct RunnerOptions {
   // Actions executed from each chunk before asking the policy again (1 = re-plan every step; at
   // most the chunk). The whole chunk measured best for the shipped stack_d0 adapter: 32/50 against
@@ -55,9 +67,8 @@ struct RunnerOptions {
   // take 110-250 steps, docs/reset.md).
   int reset_budget_steps = 250;
   int max_resets = 3;            // resets per episode
-  // Lockstep: wait for the verdict of each frame before the next control step (reproducible
-  // episodes, used with the in-process oracle). Otherwise control never waits for the monitor.
-  bool monitor_lockstep = false;
+  // When the runner takes a frame's verdict into account (MonitorTiming below).
+  MonitorTiming monitor_timing = MonitorTiming::kAuto;
   double monitor_timeout_s = 5.0;  // a verdict slower than this marks the monitor unavailable
   int images_px = 84;              // monitor frames
 };

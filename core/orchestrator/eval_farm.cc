@@ -97,7 +97,7 @@ std::string SpecJson(const EvalSpec& spec) {
   const RunnerOptions& r = spec.runner;
   j["runner"] = {{"replan_every_steps", r.replan_every_steps}, {"monitor_every_steps", r.monitor_every_steps},
                  {"confirm_verdicts", r.confirm_verdicts},     {"reset_budget_steps", r.reset_budget_steps},
-                 {"max_resets", r.max_resets},                 {"monitor_lockstep", r.monitor_lockstep}};
+                 {"max_resets", r.max_resets},                 {"monitor_timing", MonitorTimingName(r.monitor_timing)}};
   return j.dump();
 }
 

@@ -48,7 +48,7 @@ int main(int argc, char** argv) {
     spec.faults.push_back(f);
   }
   orch::RunnerOptions options;
-  options.monitor_lockstep = true;
+  options.monitor_timing = orch::MonitorTiming::kLockstep;
   if (argc > 8) options.reset_budget_steps = std::atoi(argv[8]);  // as `flare eval --reset-budget`
   std::vector<double> takeover_state, one_step_later, previous_state;
   std::string reset_adapter;
