@@ -247,6 +247,16 @@ TEST(AugmentOptionsTest, RejectsRotationAndTranslationOutOfRange) {
     EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument) << t;
     EXPECT_THAT(s.message(), HasSubstr("max translation t"));
   }
+  for (double p : {-0.1, 1.5, std::nan("")}) {
+    o = AugmentOptions{};
+    o.drop_probability = p;
+    const absl::Status s = ValidateOptions(o);
+    EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument) << p;
+    EXPECT_THAT(s.message(), HasSubstr("drop probability"));
+  }
+  o = AugmentOptions{};
+  o.drop_open_steps = 0;
+  EXPECT_THAT(ValidateOptions(o).message(), HasSubstr("drop steps"));
 }
 
 TEST(AugmentSeedTest, AttemptSeedsDifferByIndexAndSeed) {
@@ -619,6 +629,54 @@ TEST(AugmentAttemptTest, HeldObjectCorrectionAppliesOnlyWhenAskedAndHolding) {
   auto p = (*plain)->Attempt(16, 0);
   ASSERT_TRUE(p.ok());
   EXPECT_EQ(p->held_object_corrections, 0);
+}
+
+TEST(AugmentAttemptTest, ADropLetsTheHeldObjectGoClosesOnNothingAndGraspsItAgain) {
+  AugmentOptions o;
+  o.perturb = false;
+  o.drop_probability = 1.0;
+  auto gen = Generator::Create(StackSource(), o);
+  ASSERT_TRUE(gen.ok()) << gen.status();
+  const int run = o.drop_open_steps + o.drop_closed_steps;
+  int regrasped = 0;
+  for (int i = 0; i < 4; ++i) {
+    auto r = (*gen)->Attempt(21, i);
+    ASSERT_TRUE(r.ok()) << r.status();
+    if (r->drops == 0) continue;  // cube A was not in the hand at the junction
+    EXPECT_EQ(r->drops, 1);
+    const data::EpisodeRecord& rec = r->record;
+    const std::vector<int>& grasp = rec.subtask_term_signals.at("grasp");
+    // Without perturbation the drop is the only masked run.
+    int first = -1;
+    for (size_t t = 0; t < rec.segment_kind.size(); ++t) {
+      if (rec.segment_kind[t] == static_cast<int>(data::SegmentKind::kPerturbation)) {
+        first = static_cast<int>(t);
+        break;
+      }
+    }
+    ASSERT_GE(first, 1);
+    EXPECT_EQ(r->perturbation_steps, run);
+    EXPECT_EQ(grasp[first], 1) << "the cube is in the hand when the drop begins";
+    for (int k = 0; k < run; ++k) {
+      EXPECT_EQ(rec.train_mask[first + k], 0);
+      if (k < o.drop_open_steps) EXPECT_EQ(rec.gripper_action[first + k], -1.0) << k;
+      else EXPECT_GT(rec.gripper_action[first + k], 0.0) << "closing on nothing at " << k;
+    }
+    ASSERT_LT(static_cast<size_t>(first + run), rec.segment_kind.size());
+    EXPECT_EQ(grasp[first + run], 0) << "the cube fell";
+    // Back to the cube with an open hand, a training target.
+    EXPECT_EQ(rec.segment_kind[first + run], static_cast<int>(data::SegmentKind::kBridging));
+    EXPECT_EQ(rec.train_mask[first + run], 1);
+    EXPECT_EQ(rec.gripper_action[first + run], -1.0);
+    EXPECT_EQ(rec.src_demo_inds.size(), 3u);  // the grasp subtask twice, then the stacking
+    int rises = 0;
+    for (size_t t = 1; t < grasp.size(); ++t) rises += grasp[t] == 1 && grasp[t - 1] == 0;
+    if (r->success) {
+      EXPECT_GE(rises, 2) << "grasped again after the drop";
+      ++regrasped;
+    }
+  }
+  EXPECT_GT(regrasped, 0);
 }
 
 TEST(AugmentAttemptTest, HeldObjectTrackingCorrectsAgainAtEveryStepOfTheSegment) {

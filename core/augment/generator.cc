@@ -33,6 +33,8 @@ uint64_t SplitMix64(uint64_t x) {
 
 }  // namespace
 
+constexpr double kGripperOpen = -1.0;  // the gripper command that opens the fingers (as a drop fault holds it)
+
 absl::Status ValidateOptions(const AugmentOptions& o) {
   auto bad = [](const std::string& what) { return absl::InvalidArgumentError(what); };
   if (!std::isfinite(o.max_rot_deg) || o.max_rot_deg <= 0 || o.max_rot_deg > 180) {
@@ -43,6 +45,13 @@ absl::Status ValidateOptions(const AugmentOptions& o) {
   }
   if (!(o.perturb_probability >= 0 && o.perturb_probability <= 1)) {
     return bad(absl::StrCat("perturbation probability ", o.perturb_probability, " is outside [0, 1]"));
+  }
+  if (!(o.drop_probability >= 0 && o.drop_probability <= 1)) {
+    return bad(absl::StrCat("drop probability ", o.drop_probability, " is outside [0, 1]"));
+  }
+  if (o.drop_open_steps < 1 || o.drop_closed_steps < 0) {
+    return bad(absl::StrCat("drop steps (open ", o.drop_open_steps, ", closed ", o.drop_closed_steps,
+                            ") must be >= 1 and >= 0"));
   }
   if (!std::isfinite(o.action_noise) || o.action_noise < 0 || o.action_noise > 1) {
     return bad(absl::StrCat("action noise ", o.action_noise, " is outside [0, 1]"));
@@ -239,12 +248,37 @@ absl::StatusOr<AttemptResult> Generator::Attempt(uint64_t seed, int64_t index) {
 
   Pose last_target = env.EefPose_W();
   bool going = true;
+  bool dropped = false;     // the one drop of drop_probability has happened
+  bool regrasping = false;  // this iteration does subtask i again after that drop
   for (int i = 0; i < n_sub && going; ++i) {
     const sim::Subtask& st = spec.subtasks[i];
+    // The drop: let the previous subtask's object go, close the hand on nothing, and do that
+    // subtask again (the loop's ++i after i -= 2 comes back to i - 1).
+    if (o.drop_probability > 0 && !dropped && i > 0 && env.IsGrasping(spec.subtasks[i - 1].object) &&
+        std::uniform_real_distribution<double>(0.0, 1.0)(rng) < o.drop_probability) {
+      dropped = true;
+      ++res.drops;
+      const Pose X_hold = env.EefPose_W();
+      const double closed = last_gripper;
+      for (int k = 0; going && k < o.drop_open_steps + o.drop_closed_steps; ++k) {
+        going = step(X_hold, k < o.drop_open_steps ? kGripperOpen : closed, data::SegmentKind::kPerturbation) && !success;
+      }
+      if (!going) break;
+      last_gripper = kGripperOpen;
+      last_target = X_hold;
+      regrasping = true;
+      i -= 2;
+      continue;
+    }
+    const bool regrasp = regrasping;
+    regrasping = false;
     // Whether this junction gets perturbation & bridging; the others get MimicGen's interpolation,
-    // so the data also shows the plain transition from one subtask to the next.
-    const bool perturb_here = o.perturb && (o.perturb_probability >= 1.0 ||
-                                            std::uniform_real_distribution<double>(0.0, 1.0)(rng) < o.perturb_probability);
+    // so the data also shows the plain transition from one subtask to the next. After a drop the
+    // hand goes back to the object at the path speed (no new perturbation).
+    const bool perturb_here = !regrasp && o.perturb &&
+                              (o.perturb_probability >= 1.0 ||
+                               std::uniform_real_distribution<double>(0.0, 1.0)(rng) < o.perturb_probability);
+    const bool path_bridge = perturb_here || regrasp;
     // d^A: perturbation away from the current pose.
     if (perturb_here) {
       const Pose X_WE = env.EefPose_W();
@@ -288,9 +322,9 @@ absl::StatusOr<AttemptResult> Generator::Attempt(uint64_t seed, int64_t index) {
       ++res.held_object_corrections;
     }
     // d^B: bridging to the segment's first target (MimicGen's fixed interpolation without perturbation).
-    std::vector<Pose> bridge = perturb_here ? PathBetween(env.EefPose_W(), targets.front(), o.path_step_m, o.path_step_rad)
-                                            : InterpolateSteps(last_target, targets.front(), o.interpolation_steps);
-    if (perturb_here) {
+    std::vector<Pose> bridge = path_bridge ? PathBetween(env.EefPose_W(), targets.front(), o.path_step_m, o.path_step_rad)
+                                           : InterpolateSteps(last_target, targets.front(), o.interpolation_steps);
+    if (path_bridge) {
       if (!run(bridge, last_gripper, data::SegmentKind::kBridging)) {
         going = false;
         break;
@@ -415,6 +449,7 @@ absl::StatusOr<GenerateSummary> Generate(const SourceSet& source, const Generate
     sum.steps += static_cast<int64_t>(r->perturbation_steps + r->bridging_steps + r->task_steps);
     if (r->success) {
       ++sum.successes;
+      sum.drops_kept += r->drops;
       if (writer) {
         if (auto s = writer->AppendDemo(r->record); !s.ok()) {
           error = s;

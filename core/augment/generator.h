@@ -86,6 +86,17 @@ struct AugmentOptions {
   // noise causes, and the labels show the correction without the noise itself. The recorded actions
   // then no longer replay the recorded states exactly (the states are stored, so replay by state).
   bool clean_action_labels = false;
+  // Not in FLARE (0 by default): the chance that, at a junction where the previous subtask's object
+  // is in the hand, the hand lets it go and picks it up again. The drop is masked like a
+  // perturbation: the gripper opens for drop_open_steps with the hand still (as `--fault drop`
+  // does), then closes again for drop_closed_steps on nothing (a policy that still commands the
+  // grasp); then the previous subtask is done again from where the object came to rest (bridging
+  // at the path speed with the gripper open, then its segment re-targeted to the object's new
+  // pose), and the junction goes on as usual. At most one drop per attempt. Without it the data
+  // never shows a closed, empty hand (docs/augmentation.md).
+  double drop_probability = 0.0;
+  int drop_open_steps = 10;
+  int drop_closed_steps = 10;
 };
 
 // INVALID_ARGUMENT naming the field for r outside (0, 180] degrees, t outside (0, 1] m, negative
@@ -137,6 +148,7 @@ struct AttemptResult {
   data::EpisodeRecord record;  // the executed episode (success or not)
   int perturbation_steps = 0, bridging_steps = 0, task_steps = 0;
   int held_object_corrections = 0;  // segments re-targeted with the held-object correction
+  int drops = 0;                     // held objects let go and picked up again (drop_probability)
   // Perturbation targets drawn, with the poses they were drawn from (for tests of the bounds).
   std::vector<std::pair<Pose, Pose>> perturbations;
   // Per junction: the first target of the segment, the last waypoint the bridging commanded, and
@@ -184,6 +196,7 @@ struct GenerateSummary {
   double wall_s = 0;
   int64_t steps = 0;      // control steps simulated over the consumed attempts
   std::map<std::string, int64_t> failures;  // failure reason -> count
+  int64_t drops_kept = 0;                     // written demos with a drop and re-grasp (drop_probability)
   double efficiency() const { return attempts > 0 ? static_cast<double>(successes) / attempts : 0.0; }
 };
 
