@@ -62,7 +62,7 @@ int RunEval(const std::vector<std::string>& argv) {
                          "id", "concurrency", "seed", "videos", "fault", "replan", "monitor-every", "confirm",
                          "reset-budget", "max-resets", "config_dir", "horizon", "tls_ca", "tls_cert", "tls_key",
                          "tls_server_name", "auth_token_file", "monitor-timing"},
-                        {});
+                        {"id-from-spec"});
   if (!args.ok()) return Fail(args.status());
   orch::EvalSpec spec;
   spec.task_ids = SplitList(args->Get("tasks", "stack_d0"));
@@ -107,7 +107,6 @@ int RunEval(const std::vector<std::string>& argv) {
   }
   const std::string out_dir = args->Get("out", "out/eval");
   spec.evaluation_id = args->Get("id", "default");
-  spec.out_dir = out_dir + "/" + spec.evaluation_id;
 
   orch::FarmOptions fo;
   fo.sim_addresses = SplitList(args->Get("sim"));
@@ -147,6 +146,8 @@ int RunEval(const std::vector<std::string>& argv) {
       spec.adapters[t][m] = *a;
     }
   }
+  if (args->Has("id-from-spec")) spec.evaluation_id += "-" + orch::SpecDigest(spec);
+  spec.out_dir = out_dir + "/" + spec.evaluation_id;
   std::error_code ec;
   std::filesystem::create_directories(spec.out_dir, ec);
   if (ec) return Fail(absl::UnavailableError(absl::StrCat("cannot create ", spec.out_dir, ": ", ec.message())));
@@ -220,7 +221,7 @@ int RunEval(const std::vector<std::string>& argv) {
 const CommandRegistrar kReg("eval",
                             "eval --tasks T1,T2 --methods base,retry,flare,reset_only,oracle,oracle_reset_only --trials N [--sim H:P,...] "
                             "[--policy H:P] [--arbiter H:P] [--out DIR] [--id ID] [--tls_ca PEM [--tls_server_name N] "
-                            "[--tls_cert PEM --tls_key PEM]] [--auth_token_file F] [--monitor-timing auto|lockstep|async]  "
+                            "[--tls_cert PEM --tls_key PEM]] [--auth_token_file F] [--monitor-timing auto|lockstep|async] [--id-from-spec]  "
                             "closed-loop evaluation",
                             &RunEval);
 

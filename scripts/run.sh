@@ -38,8 +38,9 @@ $BIN/flare-sim --host 127.0.0.1 --port "$S1" --metrics_port 0 >out/eval/logs/sim
 $BIN/flare-sim --host 127.0.0.1 --port "$S2" --metrics_port 0 >out/eval/logs/sim2.log 2>&1 & PIDS+=($!)
 $BIN/flare-policy --host 127.0.0.1 --port "$P" --metrics_port 0 --model "$MODEL" >out/eval/logs/policy.log 2>&1 & PIDS+=($!)
 $BIN/flare-arbiter --host 127.0.0.1 --port "$A" --metrics_port 0 >out/eval/logs/arbiter.log 2>&1 & PIDS+=($!)
-# The evaluation id names the model and the spec, so a rerun of the same job resumes and a changed
-# one starts its own evaluation.
-ID="main-$( (cat "$MODEL"/model.safetensors "$MODEL"/adapters/*/adapter_model.safetensors 2>/dev/null; echo "$TASKS $METHODS $TRIALS") | sha1sum | cut -c1-8)"
+# The evaluation id names the model's weights (this hash) and the whole spec (--id-from-spec adds
+# its digest, runner options included), so a rerun of the same job resumes and a changed one, or
+# one from a flare whose runner options changed, starts its own evaluation.
+ID="main-$(cat "$MODEL"/model.safetensors "$MODEL"/adapters/*/adapter_model.safetensors 2>/dev/null | sha1sum | cut -c1-8)"
 $BIN/flare eval --tasks "$TASKS" --methods "$METHODS" --trials "$TRIALS" --concurrency 2 --videos 1 \
-  --sim "127.0.0.1:$S1,127.0.0.1:$S2" --policy "127.0.0.1:$P" --arbiter "127.0.0.1:$A" --out out/eval --id "$ID"
+  --sim "127.0.0.1:$S1,127.0.0.1:$S2" --policy "127.0.0.1:$P" --arbiter "127.0.0.1:$A" --out out/eval --id "$ID" --id-from-spec

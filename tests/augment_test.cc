@@ -646,17 +646,25 @@ TEST(AugmentAttemptTest, ADropLetsTheHeldObjectGoClosesOnNothingAndGraspsItAgain
     EXPECT_EQ(r->drops, 1);
     const data::EpisodeRecord& rec = r->record;
     const std::vector<int>& grasp = rec.subtask_term_signals.at("grasp");
-    // Without perturbation the drop is the only masked run.
-    int first = -1;
+    // Without perturbation the drop is the only masked run: the carry to a random pose, then the
+    // gripper's `run` steps.
+    int begin = -1, end = -1;
     for (size_t t = 0; t < rec.segment_kind.size(); ++t) {
-      if (rec.segment_kind[t] == static_cast<int>(data::SegmentKind::kPerturbation)) {
-        first = static_cast<int>(t);
+      const bool masked = rec.segment_kind[t] == static_cast<int>(data::SegmentKind::kPerturbation);
+      if (masked && begin < 0) begin = static_cast<int>(t);
+      if (!masked && begin >= 0) {
+        end = static_cast<int>(t);
         break;
       }
     }
-    ASSERT_GE(first, 1);
-    EXPECT_EQ(r->perturbation_steps, run);
+    ASSERT_GE(begin, 1);
+    ASSERT_GT(end - begin, run);
+    EXPECT_EQ(r->perturbation_steps, end - begin);
+    ASSERT_EQ(r->perturbations.size(), 1u);  // the carry's target
+    const int first = end - run;
     EXPECT_EQ(grasp[first], 1) << "the cube is in the hand when the drop begins";
+    EXPECT_GT(rec.object_poses_W.at("cubeA")[first].p.z(), rec.object_poses_W.at("cubeA")[0].p.z() + 0.02)
+        << "let go above the table, not resting on it";
     for (int k = 0; k < run; ++k) {
       EXPECT_EQ(rec.train_mask[first + k], 0);
       if (k < o.drop_open_steps) EXPECT_EQ(rec.gripper_action[first + k], -1.0) << k;

@@ -102,6 +102,20 @@ TEST(FarmTest, SeedsDependOnTaskAndTrialOnly) {
   EXPECT_NE(EpisodeSeed(1, "stack_d0", 3), EpisodeSeed(2, "stack_d0", 3));
 }
 
+TEST(FarmTest, TheSpecDigestFollowsEveryPartOfTheSpecButTheId) {
+  const EvalSpec spec = SmallSpec("a");
+  const std::string d = SpecDigest(spec);
+  ASSERT_EQ(d.size(), 8u);
+  EXPECT_EQ(d.find_first_not_of("0123456789abcdef"), std::string::npos) << d;
+  EXPECT_EQ(SpecDigest(SmallSpec("b")), d) << "the id is not part of the spec";
+  EvalSpec timing = spec;
+  timing.runner.monitor_timing = MonitorTiming::kAsync;
+  EXPECT_NE(SpecDigest(timing), d);
+  EvalSpec trials = spec;
+  ++trials.trials;
+  EXPECT_NE(SpecDigest(trials), d);
+}
+
 TEST(FarmTest, RunsEveryEpisodeAndResumesWithoutDuplicates) {
   const std::string path = TempPath("resume.sqlite");
   auto db = ResultsDb::Open(path);

@@ -258,8 +258,16 @@ absl::StatusOr<AttemptResult> Generator::Attempt(uint64_t seed, int64_t index) {
         std::uniform_real_distribution<double>(0.0, 1.0)(rng) < o.drop_probability) {
       dropped = true;
       ++res.drops;
-      const Pose X_hold = env.EefPose_W();
+      // Carried first to a random pose (as d^A, so at least the workspace's floor above the
+      // table), so the object falls and the hand closes on nothing.
+      const Pose X_WE = env.EefPose_W();
+      const Pose X_hold = SamplePerturbation(X_WE, o.max_rot_deg * kDegToRad, o.max_trans_m, o.workspace, rng);
+      res.perturbations.push_back({X_WE, X_hold});
       const double closed = last_gripper;
+      if (!run(PathBetween(X_WE, X_hold, o.path_step_m, o.path_step_rad), closed, data::SegmentKind::kPerturbation)) {
+        going = false;
+        break;
+      }
       for (int k = 0; going && k < o.drop_open_steps + o.drop_closed_steps; ++k) {
         going = step(X_hold, k < o.drop_open_steps ? kGripperOpen : closed, data::SegmentKind::kPerturbation) && !success;
       }

@@ -88,9 +88,10 @@ struct AugmentOptions {
   bool clean_action_labels = false;
   // Not in FLARE (0 by default): the chance that, at a junction where the previous subtask's object
   // is in the hand, the hand lets it go and picks it up again. The drop is masked like a
-  // perturbation: the gripper opens for drop_open_steps with the hand still (as `--fault drop`
-  // does), then closes again for drop_closed_steps on nothing (a policy that still commands the
-  // grasp); then the previous subtask is done again from where the object came to rest (bridging
+  // perturbation: the hand carries the object to a random pose (as d^A, within r and t and the
+  // workspace, so above the table), the gripper opens for drop_open_steps with the hand still (as
+  // `--fault drop` does), then closes again for drop_closed_steps on nothing (a policy that still
+  // commands the grasp); then the previous subtask is done again from where the object came to rest (bridging
   // at the path speed with the gripper open, then its segment re-targeted to the object's new
   // pose), and the junction goes on as usual. At most one drop per attempt. Without it the data
   // never shows a closed, empty hand (docs/augmentation.md).

@@ -101,6 +101,15 @@ std::string SpecJson(const EvalSpec& spec) {
   return j.dump();
 }
 
+std::string SpecDigest(const EvalSpec& spec) {
+  uint64_t h = 0xcbf29ce484222325ULL;  // FNV-1a, 64 bits
+  for (const unsigned char c : SpecJson(spec)) {
+    h ^= c;
+    h *= 0x100000001b3ULL;
+  }
+  return absl::StrFormat("%08x", static_cast<uint32_t>(h ^ (h >> 32)));
+}
+
 absl::Status ValidateSpec(const EvalSpec& spec, const std::string& config_dir, const FarmLinks& links) {
   if (spec.evaluation_id.empty()) return absl::InvalidArgumentError("evaluation id is empty");
   if (spec.task_ids.empty()) return absl::InvalidArgumentError("no tasks to evaluate");

@@ -45,6 +45,11 @@ uint64_t EpisodeSeed(uint64_t base_seed, const std::string& task_id, int trial);
 
 // A JSON rendering of the spec (stored with the evaluation; resuming requires the same one).
 std::string SpecJson(const EvalSpec& spec);
+// Eight hex digits of a 64-bit FNV-1a hash of SpecJson: the same for the same spec (adapters
+// resolved), different when anything in it changes, a runner option included. `flare eval
+// --id-from-spec` appends it to the id, so a rerun of an unchanged job resumes and a changed one
+// (another binary with new runner options, say) starts its own evaluation.
+std::string SpecDigest(const EvalSpec& spec);
 
 // How the farm reaches the services.
 struct FarmLinks {
