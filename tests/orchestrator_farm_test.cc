@@ -257,5 +257,31 @@ TEST(ReportTest, TablesCarryWilsonIntervalsAndTheMean) {
   EXPECT_EQ(WriteBarChartPng({}, "x", png).code(), absl::StatusCode::kInvalidArgument);
 }
 
+TEST(ReportTest, MethodsAreComparedTrialByTrial) {
+  std::vector<EpisodeRow> rows;
+  auto add = [&](const std::string& method, int trial, const std::string& outcome) {
+    EpisodeRow r;
+    r.task_id = "coffee_d0";
+    r.method = method;
+    r.trial = trial;
+    r.outcome = outcome;
+    rows.push_back(r);
+  };
+  // retry wins trials 0-3, oracle wins 0-3 and 4-6; trial 7 is an error for oracle (left out),
+  // trial 8 has no oracle episode (left out).
+  for (int t = 0; t < 9; ++t) add("retry", t, t < 4 ? "success" : "failure");
+  for (int t = 0; t < 8; ++t) add("oracle", t, t < 7 ? "success" : "error");
+  const std::vector<PairedComparison> pairs = ComparePaired(rows);
+  ASSERT_EQ(pairs.size(), 1u);
+  EXPECT_EQ(pairs[0].method_a, "retry");
+  EXPECT_EQ(pairs[0].method_b, "oracle");
+  EXPECT_EQ(pairs[0].trials, 7);
+  EXPECT_EQ(pairs[0].only_a, 0);
+  EXPECT_EQ(pairs[0].only_b, 3);
+  EXPECT_DOUBLE_EQ(pairs[0].p_value, 0.25);  // 2 * (1/2)^3
+  EXPECT_NE(MarkdownPaired(pairs).find("| coffee_d0 | retry | oracle | 7 | 0 | 3 | 0.25 |"), std::string::npos)
+      << MarkdownPaired(pairs);
+}
+
 }  // namespace
 }  // namespace flare::orch

@@ -80,6 +80,17 @@ TEST(StatsTest, WilsonIntervalMatchesKnownValues) {
   EXPECT_GT(all.lo, 0.92);
 }
 
+TEST(StatsTest, McNemarExactPIsTwiceTheBinomialTail) {
+  EXPECT_DOUBLE_EQ(McNemarExactP(9, 0), 2.0 / 512);  // 9 discordant pairs all one way
+  EXPECT_DOUBLE_EQ(McNemarExactP(0, 6), 2.0 / 64);
+  EXPECT_NEAR(McNemarExactP(1, 9), 2.0 * 11 / 1024, 1e-12);  // (C(10,0) + C(10,1)) / 2^10, twice
+  EXPECT_DOUBLE_EQ(McNemarExactP(5, 5), 1.0);                 // capped at 1
+  EXPECT_DOUBLE_EQ(McNemarExactP(0, 0), 1.0);
+  const double big = McNemarExactP(400, 600);                  // no overflow at large n
+  EXPECT_GT(big, 0.0);
+  EXPECT_LT(big, 1e-9);
+}
+
 TEST(StatsTest, QuantileInterpolates) {
   EXPECT_DOUBLE_EQ(Quantile({1, 2, 3, 4}, 0.5), 2.5);
   EXPECT_DOUBLE_EQ(Quantile({5}, 0.99), 5);

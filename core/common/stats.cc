@@ -13,6 +13,17 @@ Interval WilsonInterval(int successes, int trials, double z) {
   return {std::max(0.0, centre - half), std::min(1.0, centre + half)};
 }
 
+double McNemarExactP(int only_a, int only_b) {
+  const int n = only_a + only_b, k_max = std::min(only_a, only_b);
+  if (n <= 0 || k_max < 0) return 1.0;
+  // Sum of C(n, k) / 2^n for k <= k_max, in logs (n may be in the thousands).
+  double tail = 0;
+  for (int k = 0; k <= k_max; ++k) {
+    tail += std::exp(std::lgamma(n + 1.0) - std::lgamma(k + 1.0) - std::lgamma(n - k + 1.0) - n * std::log(2.0));
+  }
+  return std::min(1.0, 2 * tail);
+}
+
 double Quantile(std::vector<double> values, double q) {
   if (values.empty()) return 0.0;
   std::sort(values.begin(), values.end());

@@ -7,6 +7,7 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <tuple>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
@@ -68,6 +69,52 @@ std::vector<CellSummary> Summarize(const std::vector<EpisodeRow>& rows) {
     out.push_back(c);
   }
   return out;
+}
+
+std::vector<PairedComparison> ComparePaired(const std::vector<EpisodeRow>& rows) {
+  std::vector<std::string> tasks;
+  std::map<std::string, std::vector<std::string>> methods;            // task -> methods in order
+  std::map<std::tuple<std::string, std::string, int>, bool> success;  // (task, method, trial) -> won
+  for (const EpisodeRow& r : rows) {
+    if (r.outcome == "error") continue;
+    AddUnique(tasks, r.task_id);
+    AddUnique(methods[r.task_id], r.method);
+    success[{r.task_id, r.method, r.trial}] = r.outcome == "success";
+  }
+  std::vector<PairedComparison> out;
+  for (const std::string& t : tasks) {
+    const std::vector<std::string>& ms = methods[t];
+    for (size_t i = 0; i < ms.size(); ++i) {
+      for (size_t j = i + 1; j < ms.size(); ++j) {
+        PairedComparison c;
+        c.task_id = t;
+        c.method_a = ms[i];
+        c.method_b = ms[j];
+        for (const auto& [key, won_a] : success) {
+          if (std::get<0>(key) != t || std::get<1>(key) != ms[i]) continue;
+          auto b = success.find({t, ms[j], std::get<2>(key)});
+          if (b == success.end()) continue;
+          ++c.trials;
+          c.only_a += won_a && !b->second;
+          c.only_b += !won_a && b->second;
+        }
+        c.p_value = McNemarExactP(c.only_a, c.only_b);
+        out.push_back(c);
+      }
+    }
+  }
+  return out;
+}
+
+std::string MarkdownPaired(const std::vector<PairedComparison>& pairs) {
+  std::string md =
+      "| task | A | B | paired trials | won only by A | won only by B | exact McNemar p |\n"
+      "|---|---|---|---|---|---|---|\n";
+  for (const PairedComparison& c : pairs) {
+    md += absl::StrFormat("| %s | %s | %s | %d | %d | %d | %s |\n", c.task_id, c.method_a, c.method_b, c.trials,
+                          c.only_a, c.only_b, c.only_a + c.only_b == 0 ? "-" : absl::StrFormat("%.3g", c.p_value));
+  }
+  return md;
 }
 
 std::string MarkdownTable(const std::vector<CellSummary>& cells) {

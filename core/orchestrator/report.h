@@ -38,6 +38,21 @@ std::string MarkdownDetail(const std::vector<CellSummary>& cells);
 std::string SummaryJson(const std::vector<CellSummary>& cells);
 std::string SummaryCsv(const std::vector<CellSummary>& cells);
 
+// Two methods on the same trials of one task. The farm gives a trial the same seed under every
+// method, and a monitored method's episode is the task adapter's own until the monitor first acts,
+// so comparing the methods trial by trial is much sharper than comparing two success rates.
+struct PairedComparison {
+  std::string task_id, method_a, method_b;
+  int trials = 0;              // trials both methods finished (success or failure; errors left out)
+  int only_a = 0, only_b = 0;  // trials only A won, only B won
+  double p_value = 1;          // exact two-sided McNemar test (McNemarExactP)
+};
+// Every pair of methods of each task (A listed before B, in the order of first appearance in
+// `rows`), matched by trial.
+std::vector<PairedComparison> ComparePaired(const std::vector<EpisodeRow>& rows);
+// One row per pair: "only A / only B of N paired trials, p".
+std::string MarkdownPaired(const std::vector<PairedComparison>& pairs);
+
 // Writes a grouped bar chart (tasks on x, one bar per method, Wilson intervals as whiskers).
 absl::Status WriteBarChartPng(const std::vector<CellSummary>& cells, const std::string& title,
                               const std::string& path);
