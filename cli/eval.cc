@@ -194,10 +194,10 @@ int RunEval(const std::vector<std::string>& argv) {
                                     " (an upper bound on a monitor, not an MLLM).\n\n", table,
                                     "\n", detail);
   const std::vector<orch::PairedComparison> pairs = orch::ComparePaired(*rows);
+  const std::string paired = pairs.empty() ? "" : orch::MarkdownPaired(pairs) + "\n";
   if (!pairs.empty()) {
     absl::StrAppend(&report, "\nThe methods trial by trial (the same seeds; an episode only one of two methods won ",
-                    "is a discordant pair; p is the exact two-sided McNemar test on them):\n\n",
-                    orch::MarkdownPaired(pairs));
+                    "is a discordant pair; p is the exact two-sided McNemar test on them):\n\n", paired);
   }
   for (const auto& [path, content] :
        std::vector<std::pair<std::string, std::string>>{{spec.out_dir + "/report.md", report},
@@ -210,8 +210,7 @@ int RunEval(const std::vector<std::string>& argv) {
       !s.ok()) {
     return Fail(s);
   }
-  std::printf("%s\n%s\n%s%s", table.c_str(), detail.c_str(), pairs.empty() ? "" : orch::MarkdownPaired(pairs).c_str(),
-              pairs.empty() ? "" : "\n");
+  std::printf("%s\n%s\n%s", table.c_str(), detail.c_str(), paired.c_str());
   std::printf("ran %d episode(s) in %.0f s (%d skipped as already stored, %d infrastructure retries): %.0f episodes/hour\n",
               stats->episodes_run, stats->wall_s, stats->skipped, stats->infra_retries,
               stats->wall_s > 0 ? 3600.0 * stats->episodes_run / stats->wall_s : 0.0);

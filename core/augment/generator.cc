@@ -31,9 +31,9 @@ uint64_t SplitMix64(uint64_t x) {
   return x ^ (x >> 31);
 }
 
-}  // namespace
-
 constexpr double kGripperOpen = -1.0;  // the gripper command that opens the fingers (as a drop fault holds it)
+
+}  // namespace
 
 absl::Status ValidateOptions(const AugmentOptions& o) {
   auto bad = [](const std::string& what) { return absl::InvalidArgumentError(what); };

@@ -67,7 +67,7 @@ struct RunnerOptions {
   // take 110-250 steps, docs/reset.md).
   int reset_budget_steps = 250;
   int max_resets = 3;            // resets per episode
-  // When the runner takes a frame's verdict into account (MonitorTiming below).
+  // When the runner takes a frame's verdict into account (MonitorTiming above).
   MonitorTiming monitor_timing = MonitorTiming::kAuto;
   double monitor_timeout_s = 5.0;  // a verdict slower than this marks the monitor unavailable
   int images_px = 84;              // monitor frames
