@@ -4,6 +4,10 @@
 // failure goes through an arbiter backend (the oracle by default): every analysis is written to
 // <out>/analyses.jsonl, and the reset ones to <out>/failures.jsonl, the mined-failures file that
 // `flare reset-assets --from` reads (core/reset/mining.h). <out>/summary.json counts outcomes, strategies and reset objects.
+// With --episodes, every failure is also written as an arbiter episode file (frames as JPEG, the
+// privileged snapshot of each frame) under <out>/episodes/, with <out>/labels_<backend>.jsonl
+// holding the backend's analyses in the labels format `flare arbiter-eval` reads (with the oracle,
+// the labels from the OOD predicates; `flare label-sheet` makes them PNGs for hand labels).
 #include <algorithm>
 #include <atomic>
 #include <cstdio>
@@ -115,9 +119,10 @@ int Fail(const absl::Status& s) {
 
 int RunMine(const std::vector<std::string>& argv) {
   std::vector<std::string> with_value = {"task", "model", "adapter", "n", "seed", "out", "workers", "threads",
-                                         "backend", "frames_every", "exec", "timeout_s", "config_dir", "prompt_dir"};
+                                         "backend", "frames_every", "exec", "timeout_s", "config_dir", "prompt_dir",
+                                         "image_size"};
   for (const auto& f : ArbiterBackendOptions()) with_value.push_back(f);
-  auto args = ParseArgs(argv, with_value, {"images", "no_json_schema"});
+  auto args = ParseArgs(argv, with_value, {"images", "episodes", "no_json_schema"});
   if (!args.ok()) return Fail(args.status());
   if (!args->Has("task") || !args->Has("model") || !args->Has("out")) {
     return Fail(absl::InvalidArgumentError("mine needs --task T --model DIR --out DIR"));
@@ -129,12 +134,16 @@ int RunMine(const std::vector<std::string>& argv) {
   auto frames_every = args->GetInt("frames_every", 5);
   auto exec = args->GetInt("exec", 0);
   auto timeout_s = args->GetDouble("timeout_s", 300);
+  auto image_size = args->GetInt("image_size", sim::EnvOptions{}.image_width_px);
   for (const absl::Status& s : {n.status(), seed.status(), workers.status(), threads.status(), frames_every.status(),
-                                exec.status(), timeout_s.status()}) {
+                                exec.status(), timeout_s.status(), image_size.status()}) {
     if (!s.ok()) return Fail(s);
   }
   if (*n < 1 || *workers < 1 || *frames_every < 1) {
     return Fail(absl::InvalidArgumentError("--n, --workers and --frames_every must be at least 1"));
+  }
+  if (*image_size < 16 || *image_size > 1024) {
+    return Fail(absl::InvalidArgumentError(absl::StrCat("--image_size must be in [16, 1024] pixels, got ", *image_size)));
   }
   const std::string config_dir = args->Get("config_dir", sim::DefaultTaskConfigDir());
   auto spec = sim::LoadTaskSpec(config_dir, args->Get("task"));
@@ -146,7 +155,8 @@ int RunMine(const std::vector<std::string>& argv) {
   if (!settings.ok()) return Fail(settings.status());
   auto analyst = arbiter::CreateAnalyst(backend, *settings, *catalog);
   if (!analyst.ok()) return Fail(analyst.status());
-  const bool images = args->Has("images") || !(*analyst)->from_privileged_state();
+  const bool keep_episodes = args->Has("episodes");
+  const bool images = args->Has("images") || keep_episodes || !(*analyst)->from_privileged_state();
 
   policy::PolicyOptions po;
   po.num_threads = *threads;
@@ -172,7 +182,9 @@ int RunMine(const std::vector<std::string>& argv) {
   absl::Status first_error;
   Progress progress(absl::StrCat("mine ", spec->id, "/", adapter), *n);
   auto worker = [&] {
-    auto env = sim::Env::Create(*spec);
+    sim::EnvOptions env_options;
+    env_options.image_width_px = env_options.image_height_px = *image_size;  // the analyst's frames only
+    auto env = sim::Env::Create(*spec, env_options);
     if (!env.ok()) {
       std::lock_guard<std::mutex> l(mu);
       if (first_error.ok()) first_error = env.status();
@@ -214,6 +226,8 @@ int RunMine(const std::vector<std::string>& argv) {
   std::vector<reset::MinedFailure> failures;
   std::map<std::string, int> by_strategy, by_object;
   int analysis_errors = 0;
+  std::string labels_text;  // with --episodes
+  int labels_skipped = 0;   // analyses with no retry/reset answer (undecided) are not labels
   const int n_fail = *n - successes.load();
   Progress analysis(absl::StrCat("analyse ", backend), std::max(1, n_fail));
   int analysed = 0;
@@ -233,6 +247,24 @@ int RunMine(const std::vector<std::string>& argv) {
       continue;
     }
     ++by_strategy[arbiter::RecoveryStrategyName(a->recovery_strategy)];
+    if (keep_episodes) {
+      const std::string file = absl::StrCat("episodes/", e.frames.episode_id, ".json");
+      if (auto s = arbiter::WriteEpisodeFile(e.frames, (out / file).string()); !s.ok()) return Fail(s);
+      const bool reset = a->recovery_strategy == arbiter::RecoveryStrategy::kReset;
+      if (reset || a->recovery_strategy == arbiter::RecoveryStrategy::kRetry) {
+        const json line = {{"episode_id", e.frames.episode_id},
+                           {"task_id", spec->id},
+                           {"episode", file},
+                           {"label", {{"recovery_strategy", reset ? "reset" : "retry"},
+                                      {"reset_object", reset ? json(a->reset_object) : json()},
+                                      {"failure_timestep", a->failure_timestep}}},
+                           {"fault", {{"source", "policy rollout"}, {"adapter", adapter}, {"seed", e.seed},
+                                      {"labelled_by", a->backend}}}};
+        absl::StrAppend(&labels_text, line.dump(), "\n");
+      } else {
+        ++labels_skipped;
+      }
+    }
     if (a->recovery_strategy == arbiter::RecoveryStrategy::kReset) ++by_object[a->reset_object];
     reset::MinedFailure f;
     f.episode_id = e.frames.episode_id;
@@ -253,6 +285,10 @@ int RunMine(const std::vector<std::string>& argv) {
   }
   if (auto s = reset::WriteMinedFailures((out / "failures.jsonl").string(), resets); !s.ok()) return Fail(s);
   const double analysis_s = NowS() - t1;
+  const std::string labels_path = (out / absl::StrCat("labels_", backend, ".jsonl")).string();
+  if (keep_episodes) {
+    if (auto s = arbiter::WriteFileAtomically(labels_path, labels_text); !s.ok()) return Fail(s);
+  }
 
   const Interval ci = WilsonInterval(successes.load(), *n);
   const json summary = {{"task_id", spec->id},
@@ -279,6 +315,11 @@ int RunMine(const std::vector<std::string>& argv) {
               (*analyst)->from_privileged_state() ? " (privileged simulator state)" : "", analysis_s, rollout_s);
   for (const auto& [k, v] : by_strategy) std::printf("  strategy %-10s %d\n", k.c_str(), v);
   for (const auto& [k, v] : by_object) std::printf("  reset object %-22s %d\n", k.c_str(), v);
+  if (keep_episodes) {
+    std::printf("episodes: %s (%d failures), labels from %s: %s (%d undecided left out)\n",
+                (out / "episodes").string().c_str(), n_fail - analysis_errors, backend.c_str(), labels_path.c_str(),
+                labels_skipped);
+  }
   std::printf("rollouts: %s\nanalyses: %s\nmined failures (reset): %s (%zu)\n", dataset.c_str(),
               (out / "analyses.jsonl").string().c_str(), (out / "failures.jsonl").string().c_str(), resets.size());
   return 0;
@@ -286,7 +327,7 @@ int RunMine(const std::vector<std::string>& argv) {
 
 const CommandRegistrar kMine("mine",
                              "mine --task T --model DIR [--adapter A] [--n 200] --out DIR [--backend oracle] "
-                             "[--workers W]   reset pipeline stages 1-2: policy rollouts kept, failures analysed",
+                             "[--workers W] [--episodes [--image_size PX]]   reset pipeline stages 1-2: policy rollouts kept, failures analysed",
                              &RunMine);
 
 }  // namespace

@@ -15,7 +15,8 @@ add_library(flare_arbiter STATIC
   core/arbiter/oracle.cc
   core/arbiter/arbiter.cc
   core/arbiter/backends.cc
-  core/arbiter/episode_io.cc)
+  core/arbiter/episode_io.cc
+  core/arbiter/contact_sheet.cc)
 target_link_libraries(flare_arbiter PUBLIC flare_sim CURL::libcurl JPEG::JPEG ${OpenCV_LIBS} nlohmann_json::nlohmann_json
   absl::strings absl::str_format absl::synchronization absl::time)
 
@@ -23,6 +24,7 @@ flare_test(arbiter_parse_test flare_arbiter)
 flare_test(arbiter_oracle_test flare_arbiter)
 flare_test(arbiter_backends_test flare_arbiter flare_data PkgConfig::HTTPLIB)
 flare_test(arbiter_core_test flare_arbiter)
+flare_test(arbiter_sheet_test flare_arbiter)
 
 add_library(flare_arbiter_service STATIC services/arbiter/arbiter_service.cc)
 target_link_libraries(flare_arbiter_service PUBLIC flare_wire flare_arbiter flare_proto flare_metrics gRPC::grpc++_reflection)
@@ -32,7 +34,7 @@ target_link_libraries(flare-arbiter PRIVATE flare_arbiter_service flare_server_f
 
 flare_test(arbiter_service_test flare_arbiter_service PkgConfig::HTTPLIB)
 
-list(APPEND FLARE_CLI_SOURCES cli/arbiter_eval.cc cli/arbiter_flags.cc)
+list(APPEND FLARE_CLI_SOURCES cli/arbiter_eval.cc cli/arbiter_flags.cc cli/label_sheet.cc)
 list(APPEND FLARE_CLI_LIBS flare_arbiter)
 
 # The CLI end to end: simulated failure episodes, then the oracle and the replay backend scored on them.

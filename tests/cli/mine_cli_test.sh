@@ -38,6 +38,35 @@ with h5py.File(os.path.join(d, "rollouts.hdf5"), "r") as f:
 print("mined", len(lines), "failures")
 PY
 
+# With --episodes every failure is also an arbiter episode file with its frames, and the oracle's
+# analyses are a labels file that `flare arbiter-eval` scores (against itself: all right), and
+# that `flare label-sheet` turns into one PNG per episode for hand labels.
+"$flare" mine --task stack_three_d0 --model "$out/model" --adapter base --n 2 --out "$out/mine_ep" --episodes \
+  --image_size 32 --frames_every 50 2> /dev/null | tee "$out/mine_ep.txt"
+grep -Eq "episodes: .*mine_ep/episodes \(2 failures\), labels from oracle: .*labels_oracle.jsonl" "$out/mine_ep.txt"
+test "$(ls "$out/mine_ep/episodes"/*.json | wc -l)" -eq 2
+"$flare" label-sheet --episodes "$out/mine_ep/episodes" --out "$out/sheets" --columns 4 --scale 1 | tee "$out/sheets.txt"
+test "$(grep -c "\.png: " "$out/sheets.txt")" -eq 2
+/usr/bin/python3 - "$out/mine_ep" "$out/sheets" <<'PY'
+import json, os, sys
+d, sheets = sys.argv[1:]
+labels = [json.loads(l) for l in open(os.path.join(d, "labels_oracle.jsonl")) if l.strip()]
+for l in labels:
+    ep = json.load(open(os.path.join(d, l["episode"])))
+    assert ep["episode_id"] == l["episode_id"] and len(ep["frames"]) >= 2, ep["episode_id"]
+    assert all("privileged" in f and "agentview_image" in f["images"] for f in ep["frames"])
+    assert l["label"]["recovery_strategy"] in ("retry", "reset") and l["fault"]["labelled_by"] == "oracle"
+for name in os.listdir(os.path.join(d, "episodes")):
+    if name.endswith(".json"):
+        png = open(os.path.join(sheets, name[:-5] + ".png"), "rb").read(8)
+        assert png == b"\x89PNG\r\n\x1a\n", name
+print(len(labels), "oracle labels")
+PY
+if [ -s "$out/mine_ep/labels_oracle.jsonl" ]; then
+  "$flare" arbiter-eval --labels "$out/mine_ep/labels_oracle.jsonl" --backend oracle 2> /dev/null | tee "$out/self.txt"
+  grep -Eq "retry/reset accuracy +100.0%" "$out/self.txt"
+fi
+
 # Stage 3 reads what stage 2 wrote (exit 3: the file parsed and held no reset failure to cut out,
 # which is what an untrained policy that never touches cube C leaves).
 set +e
@@ -68,6 +97,10 @@ set +e
 "$flare" mine --task stack_three_d0 --model "$out/model" --n 0 --out "$out/bad" 2> "$out/err1.txt"; rc1=$?
 "$flare" mine --task stack_three_d0 --model "$out/model" --adapter nope --n 1 --out "$out/bad" 2> "$out/err2.txt"; rc2=$?
 "$flare" mine --task stack_three_d0 --model "$out/model" --backend telepathy --n 1 --out "$out/bad" 2> "$out/err3.txt"; rc3=$?
+"$flare" mine --task stack_three_d0 --model "$out/model" --n 1 --episodes --image_size 8 --out "$out/bad" 2> "$out/err7.txt"; rc7=$?
+"$flare" label-sheet --episodes "$out/nowhere" --out "$out/bad_sheets" 2> "$out/err8.txt"; rc8=$?
+"$flare" label-sheet --episode "$out/mine_ep/failures.jsonl" --out "$out/bad.png" 2> "$out/err9.txt"; rc9=$?
+"$flare" label-sheet --episodes "$out/mine_ep/episodes" --out "$out/bad_sheets" --every 0 2> "$out/err10.txt"; rc10=$?
 set -e
 test "$rc1" -eq 2 && grep -q -- "--n, --workers and --frames_every must be at least 1" "$out/err1.txt"
 test "$rc2" -eq 1 && grep -q "adapter 'nope' is not loaded" "$out/err2.txt"
@@ -75,4 +108,8 @@ test "$rc3" -ne 0 && grep -q "telepathy" "$out/err3.txt"
 test "$rc4" -ne 0 && grep -q -- "--reset_skill S and --assets DIR go together" "$out/err4.txt"
 test "$rc5" -ne 0 && grep -q -- "--home_arm needs --from_failures DIR" "$out/err5.txt"
 test "$rc6" -ne 0 && grep -q "nowhere/failures.jsonl" "$out/err6.txt"
+test "$rc7" -eq 2 && grep -q -- "--image_size must be in \[16, 1024\] pixels, got 8" "$out/err7.txt"
+test "$rc8" -eq 2 && grep -q "nowhere is not a folder" "$out/err8.txt"
+test "$rc9" -ne 0 && grep -q "failures.jsonl" "$out/err9.txt"
+test "$rc10" -eq 2 && grep -q "every must be >= 1, got 0" "$out/err10.txt"
 echo "mine cli ok"
