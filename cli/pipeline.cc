@@ -102,6 +102,7 @@ struct Pipeline {
   int from = 0;
   int until = kNumStages - 1;  // the last stage to run
   bool own_action_norm = false;
+  bool held_object_tracking = false;  // the retry data's insertion follows the held object (coffee's recipe)
   // done_weight: stages finished, run now or earlier (the bar); ran_weight and ran_seconds: those
   // run by this invocation (the ETA's rate).
   double t0 = 0, done_weight = 0, ran_weight = 0, ran_seconds = 0, total_weight = 0;
@@ -131,9 +132,12 @@ struct Pipeline {
       case 0:
         return {{"demos", "--task", task, "--n", std::to_string(n_source), "--out", P("source.hdf5"), "--workers", w,
                  "--overwrite"}};
-      case 1:
-        return {{"augment", "--src", source, "--out", P("retry.hdf5"), "--n", std::to_string(n_aug), "--seed", "1",
-                 "--workers", w, "--perturb-prob", perturb_prob, "--overwrite"}};
+      case 1: {
+        std::vector<std::string> c = {"augment", "--src", source, "--out", P("retry.hdf5"), "--n", std::to_string(n_aug),
+                                      "--seed", "1", "--workers", w, "--perturb-prob", perturb_prob, "--overwrite"};
+        if (held_object_tracking) c.push_back("--held-object-tracking");
+        return {c};
+      }
       case 2: {
         auto c = train(P("retry.hdf5"), task);
         c.push_back("--no_resume");
@@ -313,7 +317,7 @@ int RunPipeline(const std::vector<std::string>& argv) {
                         {"task", "out", "backbone", "src", "n_source", "n", "steps", "batch", "lr", "lr_schedule",
                          "perturb_prob", "mine", "reset_demos", "synthetic", "trials", "skill_trials", "workers",
                          "from", "until", "skills"},
-                        {"own_action_norm"});
+                        {"own_action_norm", "held_object_tracking"});
   if (!args.ok()) return Fail(args.status());
   if (!args->Has("task") || !args->Has("out")) {
     return Fail(absl::InvalidArgumentError("pipeline needs --task T --out DIR"));
@@ -327,6 +331,7 @@ int RunPipeline(const std::vector<std::string>& argv) {
   p.lr_schedule = args->Get("lr_schedule", p.lr_schedule);
   p.perturb_prob = args->Get("perturb_prob", p.perturb_prob);
   p.own_action_norm = args->Has("own_action_norm");
+  p.held_object_tracking = args->Has("held_object_tracking");
   struct IntOpt {
     const char* key;
     int* out;
@@ -379,7 +384,8 @@ const CommandRegistrar kReg(
     "pipeline",
     "pipeline --task T --out DIR [--backbone models/vla_lowdim] [--src SRC.hdf5] [--n 500] [--steps 6000]\n"
     "          [--mine 200] [--reset_demos 20] [--synthetic 30] [--trials 50] [--skill_trials 50] [--workers W]\n"
-    "          [--perturb_prob P] [--skills S1,S2] [--own_action_norm] [--from STAGE] [--until STAGE]\n"
+    "          [--perturb_prob P] [--held_object_tracking] [--skills S1,S2] [--own_action_norm] [--from STAGE]\n"
+    "          [--until STAGE]\n"
     "          FLARE end to end from the task's source demos: retry data and adapter, failure mining,\n"
     "          assets, reset demos, reset data and adapters, each skill alone, the closed loop",
     &RunPipeline);

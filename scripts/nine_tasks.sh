@@ -7,7 +7,9 @@
 # Each task's results land in out/nine/<task>/eval (SQLite + report) and a line per method in
 # out/nine/rows.csv.
 #   scripts/nine_tasks.sh [N demos, default 200] [adapter steps, default 3000] [trials, default 50]
-# Tasks: FLARE_TASKS="t1 t2 ..." (default: the six without shipped adapters).
+# Tasks: FLARE_TASKS="t1 t2 ..." (default: the six without shipped adapters). Each family gets its
+# shipped recipe (docs/results.md): stack and threading perturbation at every junction, stack_three at
+# half of them, coffee and three_piece_assembly at half with held-object tracking (both data sets).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 N=${1:-200} STEPS=${2:-3000} TRIALS=${3:-50}
@@ -20,12 +22,17 @@ CSV=$OUT/rows.csv
 [[ -f $CSV ]] || echo "task,method,n_demos,adapter_steps,trials,successes,success_pct,wilson_lo,wilson_hi,data_s,eval_s" > "$CSV"
 for task in ${FLARE_TASKS:-stack_d1 stack_three_d1 coffee_d1 threading_d0 three_piece_assembly_d0 three_piece_assembly_d1}; do
   if grep -q "^$task," "$CSV"; then echo "$task: already measured"; continue; fi
+  case $task in
+    stack_three*) recipe=(--perturb_prob 0.5) base_recipe=() ;;
+    coffee* | three_piece*) recipe=(--perturb_prob 0.5 --held_object_tracking) base_recipe=(--held-object-tracking) ;;
+    *) recipe=() base_recipe=() ;;
+  esac
   t0=$(date +%s.%N)
   $BIN pipeline --task "$task" --out "$OUT/$task" --backbone "$MODEL" --n "$N" --steps "$STEPS" \
-      --until retry-adapter --workers 1 > "$OUT/$task.pipeline.log" 2>&1
+      --until retry-adapter --workers 1 "${recipe[@]}" > "$OUT/$task.pipeline.log" 2>&1
   if [[ ! -f $OUT/$task/model/adapters/${task}_noperturb/training_log.json ]]; then
     $BIN augment --src "$OUT/$task/source.hdf5" --out "$OUT/$task/base.hdf5" --n "$N" --seed 1 --workers 1 \
-        --no-perturb --overwrite > "$OUT/$task.base_data.log" 2>&1
+        --no-perturb --overwrite "${base_recipe[@]}" > "$OUT/$task.base_data.log" 2>&1
     $BIN train --data "$OUT/$task/base.hdf5" --backbone "$OUT/$task/model" --adapter "${task}_noperturb" \
         --out "$OUT/$task/model/adapters/${task}_noperturb" --steps "$STEPS" --batch 256 --lr 1e-3 \
         --lr_schedule cosine --no_resume > "$OUT/$task.base_adapter.log" 2>&1

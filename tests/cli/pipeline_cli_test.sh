@@ -54,10 +54,12 @@ test "$(grep -c "done earlier" "$out/run2.err")" -eq 10
 test "$(grep -c "done earlier" "$out/run3.err")" -eq 8
 grep -q "stage 9/10 skill-eval: 1 command" "$out/run3.err"
 
-# --until stops after a stage.
-"$flare" pipeline "${small[@]}" --out "$out/u" --until retry-data > /dev/null 2> "$out/run4.err"
+# --until stops after a stage; --held_object_tracking reaches the retry data's augmentation.
+"$flare" pipeline "${small[@]}" --out "$out/u" --until retry-data --held_object_tracking > /dev/null 2> "$out/run4.err"
 grep -q "stages done up to --until" "$out/run4.err"
 test -e "$out/u/retry.hdf5" && test ! -e "$out/u/stages/retry-adapter.json"
+grep -q -- '--overwrite --held-object-tracking"' "$out/u/stages/retry-data.json"
+if grep -q -- '--held-object-tracking' "$out/p/stages/retry-data.json"; then echo 'tracking without the flag' >&2; exit 1; fi
 
 # Bad options.
 set +e
