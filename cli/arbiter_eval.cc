@@ -235,6 +235,7 @@ int RunArbiterEval(const std::vector<std::string>& argv) {
 
   Tally strategy, object, timestep;
   int undecided = 0, errors = 0;
+  int out_of_scope = 0, out_of_scope_undecided = 0;  // labels "unrecoverable", and the backend undecided on them
   std::vector<double> latencies_ms;
   json rows = json::array();
   Progress progress("arbiter-eval " + backend, static_cast<int>(labels->size()));
@@ -249,6 +250,26 @@ int RunArbiterEval(const std::vector<std::string>& argv) {
     call.deadline = absl::Now() + absl::Seconds(*timeout_s);
     auto a = (*analyst)->Analyze(*episode, call);
     json row = {{"episode_id", l.episode_id}, {"task_id", l.task_id}};
+    if (l.unrecoverable) {
+      // Out of every skill's scope: scored apart (the backend is right to stay undecided).
+      ++out_of_scope;
+      if (!a.ok()) {
+        ++errors;
+        row["error"] = a.status().ToString();
+      } else {
+        latencies_ms.push_back(a->latency_ms);
+        const bool undecided_here = a->recovery_strategy == arbiter::RecoveryStrategy::kUndecided;
+        out_of_scope_undecided += undecided_here;
+        undecided += undecided_here;
+        row["predicted"] = {{"recovery_strategy", arbiter::RecoveryStrategyName(a->recovery_strategy)},
+                            {"reset_object", a->reset_object}, {"failure_timestep", a->failure_timestep}};
+      }
+      row["label"] = {{"recovery_strategy", "unrecoverable"}, {"reset_object", l.reset_object},
+                      {"failure_timestep", l.failure_timestep}};
+      rows.push_back(row);
+      progress.Update(static_cast<int>(i + 1));
+      continue;
+    }
     ++strategy.total;
     const bool label_reset = l.recovery_strategy == arbiter::RecoveryStrategy::kReset;
     if (label_reset) {
@@ -282,13 +303,18 @@ int RunArbiterEval(const std::vector<std::string>& argv) {
   std::printf("  retry/reset accuracy      %s\n", strategy.Text().c_str());
   std::printf("  reset-object accuracy     %s\n", object.Text().c_str());
   std::printf("  timestep accuracy (+-%d)  %s\n", *tolerance, timestep.Text().c_str());
+  if (out_of_scope > 0) {
+    std::printf("  labelled unrecoverable    %d (not in the rows above; the backend undecided on %d)\n", out_of_scope,
+                out_of_scope_undecided);
+  }
   std::printf("  undecided %d, errors %d, latency p50 %.3f ms, p99 %.3f ms\n", undecided, errors,
               Quantile(latencies_ms, 0.5), Quantile(latencies_ms, 0.99));
   if (args->Has("out")) {
     json report = {{"labels", args->Get("labels")}, {"backend", backend}, {"from_privileged_state", oracle},
                    {"tolerance_steps", *tolerance}, {"samples", *samples}, {"strategy", strategy.ToJson()},
                    {"reset_object", object.ToJson()}, {"timestep", timestep.ToJson()}, {"undecided", undecided},
-                   {"errors", errors}, {"latency_ms_p50", Quantile(latencies_ms, 0.5)},
+                   {"errors", errors}, {"unrecoverable_labels", out_of_scope},
+                   {"unrecoverable_undecided", out_of_scope_undecided}, {"latency_ms_p50", Quantile(latencies_ms, 0.5)},
                    {"latency_ms_p99", Quantile(latencies_ms, 0.99)}, {"episodes", rows}};
     if (auto st = arbiter::WriteFileAtomically(args->Get("out"), report.dump(2) + "\n"); !st.ok()) return Error(st.ToString());
   }

@@ -25,6 +25,7 @@ flare_test(arbiter_oracle_test flare_arbiter)
 flare_test(arbiter_backends_test flare_arbiter flare_data PkgConfig::HTTPLIB)
 flare_test(arbiter_core_test flare_arbiter)
 flare_test(arbiter_sheet_test flare_arbiter)
+flare_test(arbiter_labels_test flare_arbiter)
 
 add_library(flare_arbiter_service STATIC services/arbiter/arbiter_service.cc)
 target_link_libraries(flare_arbiter_service PUBLIC flare_wire flare_arbiter flare_proto flare_metrics gRPC::grpc++_reflection)

@@ -173,6 +173,19 @@ TEST_F(OracleTest, CoffeeScenes) {
     EXPECT_THAT(v.rationale, HasSubstr("pod_off_table"));
     EXPECT_THAT(v.rationale, HasSubstr("no reset skill covers it"));
   }
+  {
+    // Hand labels of policy failures found pods that fell off the table on their side being sent
+    // to the pod skill (docs/arbiter.md, "Hand labels").
+    SCOPED_TRACE("a pod lying on its side off the table is out of scope too");
+    auto* env = MakeEnv("coffee_d0");
+    Pose X = env->ObjectPose_W("coffee_pod");
+    X.p = Eigen::Vector3d(0.0, 0.6, 0.3);
+    X.q = Eigen::Quaterniond(Eigen::AngleAxisd(M_PI / 2, Eigen::Vector3d::UnitX()));
+    SetObjectPose(*env, "coffee_pod", X);
+    const Verdict v = oracle.VerdictFromEnv(*env);
+    EXPECT_TRUE(v.unrecoverable);
+    EXPECT_TRUE(v.reset_skill.empty()) << v.reset_skill;
+  }
 }
 
 TEST_F(OracleTest, AResetIsDoneWhenItsOwnPredicatesNoLongerHold) {

@@ -102,6 +102,14 @@ TEST(TaskLogicTest, CoffeeOodPredicates) {
   EXPECT_FALSE(TaskOodPredicates(TaskKind::kCoffee, CoffeeScene(0.0, 0.0, 2.0)).at("pod_toppled"));
 }
 
+TEST(TaskLogicTest, APodLyingOffTheTableIsOffTheTableNotToppled) {
+  FakeScene s = CoffeeScene(0, 0, 2.0);
+  s.Put("coffee_pod", -0.1, 0.6, 0.3, Tilt(M_PI / 2));  // on its side, beyond the table's edge
+  const auto p = TaskOodPredicates(TaskKind::kCoffee, s);
+  EXPECT_TRUE(p.at("pod_off_table"));
+  EXPECT_FALSE(p.at("pod_toppled"));
+}
+
 TEST(TaskLogicTest, ThreadingSuccessAndTripodPredicates) {
   FakeScene s;
   s.Put("tripod", 0, -0.15, kTableTop_m, QuatFromYaw(M_PI / 2));

@@ -122,7 +122,11 @@ absl::StatusOr<std::vector<Label>> ReadLabels(const std::string& path) {
     const std::string s = lj.value("recovery_strategy", "");
     if (s == "retry") l.recovery_strategy = RecoveryStrategy::kRetry;
     else if (s == "reset") l.recovery_strategy = RecoveryStrategy::kReset;
-    else return Bad(where, absl::StrCat("label.recovery_strategy is \"", s, "\"; it must be \"retry\" or \"reset\""));
+    else if (s == "unrecoverable") l.unrecoverable = true;  // recovery_strategy stays kUnspecified
+    else {
+      return Bad(where, absl::StrCat("label.recovery_strategy is \"", s,
+                                     "\"; it must be \"retry\", \"reset\" or \"unrecoverable\""));
+    }
     if (lj.contains("reset_object") && lj["reset_object"].is_string()) l.reset_object = lj["reset_object"];
     if (l.recovery_strategy == RecoveryStrategy::kReset && l.reset_object.empty()) {
       return Bad(where, "label.reset_object is required with \"reset\"");

@@ -6,8 +6,10 @@
 //   "images": {"agentview_image": "<jpeg path relative to the episode file>"},
 //   "privileged": {"ood_predicates": {...}, "subtask_signals": {...}, "success": bool}}]}
 // Labels file (JSON lines): {"episode_id", "task_id", "episode": "<episode file, relative to the
-//   labels file>", "label": {"recovery_strategy": "retry" | "reset", "reset_object": string | null,
-//   "failure_timestep": int}, "fault": {...free-form provenance...}}
+//   labels file>", "label": {"recovery_strategy": "retry" | "reset" | "unrecoverable",
+//   "reset_object": string | null, "failure_timestep": int}, "fault": {...free-form provenance...}}
+// "unrecoverable" is the paper's scope-out (an object out of reach, say): no skill is right, and a
+// backend is right to stay undecided; such episodes are scored apart from retry/reset.
 #pragma once
 
 #include <string>
@@ -23,7 +25,8 @@ struct Label {
   std::string episode_id;
   std::string task_id;
   std::string episode_path;  // resolved (absolute or relative to the working directory)
-  RecoveryStrategy recovery_strategy = RecoveryStrategy::kUnspecified;
+  RecoveryStrategy recovery_strategy = RecoveryStrategy::kUnspecified;  // unset when unrecoverable
+  bool unrecoverable = false;
   std::string reset_object;
   int failure_timestep = -1;
 };

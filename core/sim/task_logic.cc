@@ -195,7 +195,8 @@ std::map<std::string, bool> TaskOodPredicates(TaskKind kind, const SceneQuery& s
       const bool seated = CoffeePodSeated(s);
       const Eigen::Vector3d holder = CoffeeHolderCenter_W(machine);
       const bool near_holder = HorizontalDistance_m(pod.p, holder) < 0.05 && pod.p.z() > machine.p.z() + 0.12;
-      out["pod_toppled"] = !held && !near_holder && AxisTiltFromVertical_rad(pod) > 45 * kDeg;
+      // On the table only: a pod that fell off it is out of every skill's reach (pod_off_table), however it lies.
+      out["pod_toppled"] = !held && !near_holder && OnTable(pod) && AxisTiltFromVertical_rad(pod) > 45 * kDeg;
       out["pod_jammed"] = !held && near_holder && !seated;
       out["pod_off_table"] = !held && !near_holder && !OnTable(pod);
       out["lid_closed_on_unseated_pod"] = s.LidAngle_rad() < 60 * kDeg && !seated;

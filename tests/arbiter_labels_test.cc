@@ -1,0 +1,67 @@
+// The labels file `flare arbiter-eval` scores (core/arbiter/episode_io.h).
+#include <filesystem>
+#include <fstream>
+
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
+#include "core/arbiter/episode_io.h"
+
+namespace flare::arbiter {
+namespace {
+
+using ::testing::HasSubstr;
+
+std::string WriteLines(const std::string& name, const std::string& text) {
+  const std::string path = (std::filesystem::temp_directory_path() / name).string();
+  std::ofstream(path) << text;
+  return path;
+}
+
+constexpr char kRetry[] =
+    R"({"episode_id":"a","task_id":"coffee_d0","episode":"episodes/a.json",)"
+    R"("label":{"recovery_strategy":"retry","reset_object":null,"failure_timestep":200}})";
+constexpr char kReset[] =
+    R"({"episode_id":"b","task_id":"coffee_d0","episode":"episodes/b.json",)"
+    R"("label":{"recovery_strategy":"reset","reset_object":"coffee_pod","failure_timestep":60}})";
+constexpr char kOutOfReach[] =
+    R"({"episode_id":"c","task_id":"coffee_d0","episode":"episodes/c.json",)"
+    R"("label":{"recovery_strategy":"unrecoverable","reset_object":"coffee_pod","failure_timestep":80},)"
+    R"("fault":{"labelled_by":"hand"}})";
+
+TEST(LabelsTest, ReadsRetryResetAndUnrecoverableLabels) {
+  const std::string path =
+      WriteLines("flare_labels_ok.jsonl", std::string(kRetry) + "\n" + kReset + "\n" + kOutOfReach + "\n");
+  auto labels = ReadLabels(path);
+  ASSERT_TRUE(labels.ok()) << labels.status();
+  ASSERT_EQ(labels->size(), 3u);
+  EXPECT_EQ((*labels)[0].recovery_strategy, RecoveryStrategy::kRetry);
+  EXPECT_FALSE((*labels)[0].unrecoverable);
+  EXPECT_EQ((*labels)[1].recovery_strategy, RecoveryStrategy::kReset);
+  EXPECT_EQ((*labels)[1].reset_object, "coffee_pod");
+  EXPECT_EQ((*labels)[1].failure_timestep, 60);
+  EXPECT_TRUE((*labels)[2].unrecoverable);
+  EXPECT_EQ((*labels)[2].recovery_strategy, RecoveryStrategy::kUnspecified);
+  EXPECT_EQ((*labels)[2].episode_path,
+            (std::filesystem::path(path).parent_path() / "episodes/c.json").string());
+}
+
+TEST(LabelsTest, AnUnknownStrategyIsRejectedWithTheLineAndTheAllowedValues) {
+  std::string bad = kRetry;
+  bad.replace(bad.find("\"retry\""), 7, "\"toss\"");
+  auto labels = ReadLabels(WriteLines("flare_labels_bad.jsonl", std::string(kReset) + "\n" + bad + "\n"));
+  EXPECT_EQ(labels.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(labels.status().message(), HasSubstr(":2"));
+  EXPECT_THAT(labels.status().message(), HasSubstr("\"toss\"; it must be \"retry\", \"reset\" or \"unrecoverable\""));
+}
+
+TEST(LabelsTest, AResetLabelWithoutItsObjectIsRejected) {
+  std::string bad = kReset;
+  bad.replace(bad.find("\"coffee_pod\""), 12, "null");
+  auto labels = ReadLabels(WriteLines("flare_labels_noobj.jsonl", bad + "\n"));
+  EXPECT_EQ(labels.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(labels.status().message(), HasSubstr("label.reset_object is required"));
+}
+
+}  // namespace
+}  // namespace flare::arbiter
