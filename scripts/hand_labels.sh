@@ -11,7 +11,7 @@ BIN=${FLARE_BIN:-build/bin/flare}
 MODEL=${FLARE_MODEL:-models/vla_lowdim}
 BACKEND=${FLARE_BACKEND:-oracle}
 OUT=out/hand
-declare -A EPISODES=([coffee_d0]=200 [stack_three_d0]=100 [stack_d0]=500)
+declare -A EPISODES=([coffee_d0]=230 [stack_three_d0]=110 [stack_d0]=500)
 tasks=("$@")
 if [[ ${#tasks[@]} -eq 0 ]]; then
   for f in docs/hand_labels/*.jsonl; do tasks+=("$(basename "$f" .jsonl)"); done
