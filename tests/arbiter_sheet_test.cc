@@ -7,18 +7,12 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include "core/arbiter/media.h"
+#include "tests/test_images.h"
 
 namespace flare::arbiter {
 namespace {
 
-// A w x h image of one colour.
-sim::Image Solid(int w, int h, uint8_t r, uint8_t g, uint8_t b) {
-  sim::Image im;
-  im.width_px = w;
-  im.height_px = h;
-  for (int i = 0; i < w * h; ++i) im.rgb.insert(im.rgb.end(), {r, g, b});
-  return im;
-}
+using ::flare::testing::SolidImage;
 
 // Frames at steps 0, 5, ..., 5 * (n - 1), each a 20 x 10 image whose red channel is its index.
 Episode Steps(int n) {
@@ -27,7 +21,7 @@ Episode Steps(int n) {
   for (int i = 0; i < n; ++i) {
     Frame f;
     f.step = 5 * i;
-    f.images.push_back({"agentview_image", Solid(20, 10, static_cast<uint8_t>(i * 10), 0, 200), ""});
+    f.images.push_back({"agentview_image", SolidImage(20, 10, static_cast<uint8_t>(i * 10), 0, 200), ""});
     e.frames.push_back(f);
   }
   return e;
@@ -111,7 +105,7 @@ TEST(ContactSheetTest, OptionsOutOfRangeAreRejected) {
 
 TEST(ContactSheetTest, WritesAPngThatDecodesToTheSameImage) {
   const std::string path = (std::filesystem::temp_directory_path() / "flare_sheet_test.png").string();
-  sim::Image im = Solid(7, 5, 10, 20, 30);
+  sim::Image im = SolidImage(7, 5, 10, 20, 30);
   im.rgb[0] = 250;  // one pixel apart, to catch a channel swap
   ASSERT_TRUE(WritePng(im, path).ok());
   cv::Mat bgr = cv::imread(path, cv::IMREAD_COLOR);

@@ -17,6 +17,7 @@
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
 #include "tests/tools/sample_episode.h"
+#include "tests/test_images.h"
 
 namespace flare::data {
 namespace {
@@ -374,13 +375,7 @@ TEST_F(DatasetTest, OpeningFileWithMissingDatasetNamesIt) {
 
 // ---- video ------------------------------------------------------------------------------------
 
-sim::Image SolidImage(int width_px, int height_px, uint8_t r, uint8_t g, uint8_t b) {
-  sim::Image image;
-  image.width_px = width_px;
-  image.height_px = height_px;
-  for (int i = 0; i < width_px * height_px; ++i) image.rgb.insert(image.rgb.end(), {r, g, b});
-  return image;
-}
+using ::flare::testing::SolidImage;
 
 TEST_F(DatasetTest, VideoWriterProducesReadableMp4) {
   const std::string path = Path("rollout.mp4");
