@@ -3,7 +3,8 @@
 # pipeline's first three stages (its 10 source demos, N augmented demos with perturbation &
 # bridging, a retry adapter on the shipped backbone), the same N demos without perturbation and a
 # base adapter `<task>_noperturb` by the same recipe, then the closed loop with base, retry and
-# oracle (with no reset adapters for these tasks, the oracle can only call a scene unrecoverable).
+# retry; the oracle too on a task without reset skills (it can only call a scene unrecoverable
+# there), since `flare eval` refuses the oracle for a task whose reset skills have no adapters.
 # Each task's results land in out/nine/<task>/eval (SQLite + report) and a line per method in
 # out/nine/rows.csv.
 #   scripts/nine_tasks.sh [N demos, default 200] [adapter steps, default 3000] [trials, default 50]
@@ -15,7 +16,7 @@ cd "$(dirname "$0")/.."
 N=${1:-200} STEPS=${2:-3000} TRIALS=${3:-50}
 BIN=${FLARE_BIN:-build/bin/flare}
 MODEL=${FLARE_MODEL:-models/vla_lowdim}
-METHODS=${FLARE_METHODS:-base,retry,oracle}
+
 OUT=out/nine
 mkdir -p "$OUT"
 CSV=$OUT/rows.csv
@@ -37,6 +38,7 @@ for task in ${FLARE_TASKS:-stack_d1 stack_three_d1 coffee_d1 threading_d0 three_
         --out "$OUT/$task/model/adapters/${task}_noperturb" --steps "$STEPS" --batch 256 --lr 1e-3 \
         --lr_schedule cosine --no_resume > "$OUT/$task.base_adapter.log" 2>&1
   fi
+  METHODS=${FLARE_METHODS:-$(/usr/bin/python3 -c "import json,sys; print('base,retry' if json.load(open(sys.argv[1])).get('reset_skills') else 'base,retry,oracle')" "configs/tasks/$task.json")}
   t1=$(date +%s.%N)
   $BIN eval --models "$OUT/$task/model" --tasks "$task" --methods "$METHODS" --trials "$TRIALS" --concurrency 1 \
       --out "$OUT/$task/eval" --videos 1 > "$OUT/$task.eval.log" 2>&1
