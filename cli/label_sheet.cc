@@ -1,6 +1,7 @@
 // `flare label-sheet`: contact sheets of recorded episodes (the arbiter's episode files, as
 // `flare mine --episodes` and `flare arbiter-labels` write them), one PNG per episode with every
 // tile marked with its control step, for labelling failures by eye (docs/arbiter.md, "Hand labels").
+#include <algorithm>
 #include <cstdio>
 #include <filesystem>
 #include <string>
