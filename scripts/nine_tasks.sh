@@ -8,13 +8,15 @@
 # Each task's results land in out/nine/<task>/eval (SQLite + report) and a line per method in
 # out/nine/rows.csv.
 #   scripts/nine_tasks.sh [N demos, default 200] [adapter steps, default 3000] [trials, default 50]
-# Tasks: FLARE_TASKS="t1 t2 ..." (default: the six without shipped adapters). Each family gets its
+# Tasks: FLARE_TASKS="t1 t2 ..." (default: the six without shipped adapters); FLARE_WORKERS=N
+# workers for the augmentations and the evaluation (default 1). Each family gets its
 # shipped recipe (docs/results.md): stack and threading perturbation at every junction, stack_three at
 # half of them, coffee and three_piece_assembly at half with held-object tracking (both data sets).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 N=${1:-200} STEPS=${2:-3000} TRIALS=${3:-50}
 BIN=${FLARE_BIN:-build/bin/flare}
+WORKERS=${FLARE_WORKERS:-1}
 MODEL=${FLARE_MODEL:-models/vla_lowdim}
 
 OUT=out/nine
@@ -30,9 +32,9 @@ for task in ${FLARE_TASKS:-stack_d1 stack_three_d1 coffee_d1 threading_d0 three_
   esac
   t0=$(date +%s.%N)
   $BIN pipeline --task "$task" --out "$OUT/$task" --backbone "$MODEL" --n "$N" --steps "$STEPS" \
-      --until retry-adapter --workers 1 "${recipe[@]}" > "$OUT/$task.pipeline.log" 2>&1
+      --until retry-adapter --workers "$WORKERS" "${recipe[@]}" > "$OUT/$task.pipeline.log" 2>&1
   if [[ ! -f $OUT/$task/model/adapters/${task}_noperturb/training_log.json ]]; then
-    $BIN augment --src "$OUT/$task/source.hdf5" --out "$OUT/$task/base.hdf5" --n "$N" --seed 1 --workers 1 \
+    $BIN augment --src "$OUT/$task/source.hdf5" --out "$OUT/$task/base.hdf5" --n "$N" --seed 1 --workers "$WORKERS" \
         --no-perturb --overwrite "${base_recipe[@]}" > "$OUT/$task.base_data.log" 2>&1
     $BIN train --data "$OUT/$task/base.hdf5" --backbone "$OUT/$task/model" --adapter "${task}_noperturb" \
         --out "$OUT/$task/model/adapters/${task}_noperturb" --steps "$STEPS" --batch 256 --lr 1e-3 \
@@ -40,7 +42,7 @@ for task in ${FLARE_TASKS:-stack_d1 stack_three_d1 coffee_d1 threading_d0 three_
   fi
   METHODS=${FLARE_METHODS:-$(/usr/bin/python3 -c "import json,sys; print('base,retry' if json.load(open(sys.argv[1])).get('reset_skills') else 'base,retry,oracle')" "configs/tasks/$task.json")}
   t1=$(date +%s.%N)
-  $BIN eval --models "$OUT/$task/model" --tasks "$task" --methods "$METHODS" --trials "$TRIALS" --concurrency 1 \
+  $BIN eval --models "$OUT/$task/model" --tasks "$task" --methods "$METHODS" --trials "$TRIALS" --concurrency "$WORKERS" \
       --out "$OUT/$task/eval" --videos 1 > "$OUT/$task.eval.log" 2>&1
   t2=$(date +%s.%N)
   /usr/bin/python3 - "$task" "$METHODS" "$N" "$STEPS" "$OUT/$task/eval/results.sqlite" "$t0" "$t1" "$t2" >> "$CSV" <<'PY'
