@@ -227,7 +227,7 @@ int RunMine(const std::vector<std::string>& argv) {
   std::map<std::string, int> by_strategy, by_object;
   int analysis_errors = 0;
   std::string labels_text;  // with --episodes
-  int labels_skipped = 0;   // analyses with no retry/reset answer (undecided) are not labels
+  int labels_skipped = 0;   // a model backend's undecided analyses (no acceptable answer) are not labels
   const int n_fail = *n - successes.load();
   Progress analysis(absl::StrCat("analyse ", backend), std::max(1, n_fail));
   int analysed = 0;
@@ -251,11 +251,15 @@ int RunMine(const std::vector<std::string>& argv) {
       const std::string file = absl::StrCat("episodes/", e.frames.episode_id, ".json");
       if (auto s = arbiter::WriteEpisodeFile(e.frames, (out / file).string()); !s.ok()) return Fail(s);
       const bool reset = a->recovery_strategy == arbiter::RecoveryStrategy::kReset;
-      if (reset || a->recovery_strategy == arbiter::RecoveryStrategy::kRetry) {
+      const bool retry = a->recovery_strategy == arbiter::RecoveryStrategy::kRetry;
+      // The oracle is undecided only when no skill covers the break: the labels' "unrecoverable".
+      const bool out_of_scope =
+          a->from_privileged_state && a->recovery_strategy == arbiter::RecoveryStrategy::kUndecided;
+      if (reset || retry || out_of_scope) {
         const json line = {{"episode_id", e.frames.episode_id},
                            {"task_id", spec->id},
                            {"episode", file},
-                           {"label", {{"recovery_strategy", reset ? "reset" : "retry"},
+                           {"label", {{"recovery_strategy", reset ? "reset" : retry ? "retry" : "unrecoverable"},
                                       {"reset_object", reset ? json(a->reset_object) : json()},
                                       {"failure_timestep", a->failure_timestep}}},
                            {"fault", {{"source", "policy rollout"}, {"adapter", adapter}, {"seed", e.seed},

@@ -55,7 +55,8 @@ for l in labels:
     ep = json.load(open(os.path.join(d, l["episode"])))
     assert ep["episode_id"] == l["episode_id"] and len(ep["frames"]) >= 2, ep["episode_id"]
     assert all("privileged" in f and "agentview_image" in f["images"] for f in ep["frames"])
-    assert l["label"]["recovery_strategy"] in ("retry", "reset") and l["fault"]["labelled_by"] == "oracle"
+    assert l["label"]["recovery_strategy"] in ("retry", "reset", "unrecoverable"), l
+    assert l["fault"]["labelled_by"] == "oracle"
 for name in os.listdir(os.path.join(d, "episodes")):
     if name.endswith(".json"):
         png = open(os.path.join(sheets, name[:-5] + ".png"), "rb").read(8)
