@@ -238,6 +238,11 @@ int RunArbiterEval(const std::vector<std::string>& argv) {
   int out_of_scope = 0, out_of_scope_undecided = 0;  // labels "unrecoverable", and the backend undecided on them
   std::vector<double> latencies_ms;
   json rows = json::array();
+  auto predicted = [](const arbiter::FailureAnalysis& a) {
+    return json{{"recovery_strategy", arbiter::RecoveryStrategyName(a.recovery_strategy)},
+                {"reset_object", a.reset_object}, {"failure_timestep", a.failure_timestep},
+                {"model_calls", a.model_calls}, {"parse_failures", a.parse_failures}};
+  };
   Progress progress("arbiter-eval " + backend, static_cast<int>(labels->size()));
   for (size_t i = 0; i < labels->size(); ++i) {
     const arbiter::Label& l = (*labels)[i];
@@ -261,8 +266,7 @@ int RunArbiterEval(const std::vector<std::string>& argv) {
         const bool undecided_here = a->recovery_strategy == arbiter::RecoveryStrategy::kUndecided;
         out_of_scope_undecided += undecided_here;
         undecided += undecided_here;
-        row["predicted"] = {{"recovery_strategy", arbiter::RecoveryStrategyName(a->recovery_strategy)},
-                            {"reset_object", a->reset_object}, {"failure_timestep", a->failure_timestep}};
+        row["predicted"] = predicted(*a);
       }
       row["label"] = {{"recovery_strategy", "unrecoverable"}, {"reset_object", l.reset_object},
                       {"failure_timestep", l.failure_timestep}};
@@ -288,9 +292,7 @@ int RunArbiterEval(const std::vector<std::string>& argv) {
       strategy.correct += strategy_ok;
       object.correct += object_ok;
       timestep.correct += step_ok;
-      row["predicted"] = {{"recovery_strategy", arbiter::RecoveryStrategyName(a->recovery_strategy)},
-                          {"reset_object", a->reset_object}, {"failure_timestep", a->failure_timestep},
-                          {"model_calls", a->model_calls}, {"parse_failures", a->parse_failures}};
+      row["predicted"] = predicted(*a);
     }
     row["label"] = {{"recovery_strategy", label_reset ? "reset" : "retry"}, {"reset_object", l.reset_object},
                     {"failure_timestep", l.failure_timestep}};

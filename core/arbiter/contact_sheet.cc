@@ -81,7 +81,7 @@ absl::StatusOr<sim::Image> ContactSheet(const Episode& episode, const ContactShe
     cv::rectangle(big, {0, 0}, {size.width + 4, size.height + baseline + 3}, cv::Scalar(0, 0, 0), cv::FILLED);
     cv::putText(big, text, {2, size.height + 2}, cv::FONT_HERSHEY_SIMPLEX, font, cv::Scalar(255, 255, 255), 1,
                 cv::LINE_AA);
-    tiles.push_back(big.clone());
+    tiles.push_back(std::move(big));  // resize gave it its own pixels
   }
   const int cols = std::min<int>(o.columns, static_cast<int>(tiles.size()));
   const int rows = (static_cast<int>(tiles.size()) + cols - 1) / cols;
