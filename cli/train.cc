@@ -14,7 +14,7 @@ int RunTrain(const std::vector<std::string>& argv) {
   auto args = ParseArgs(argv,
                         {"data", "out", "backbone", "adapter", "rank", "alpha", "dropout", "steps", "batch", "lr",
                          "seed", "threads", "checkpoint_every", "eval_every", "hidden", "chunk", "max_demos",
-                         "instruction", "reset_object", "lr_schedule", "obs_mode", "cameras", "image_size", "near_field_m", "head", "flow_steps"},
+                         "instruction", "reset_object", "lr_schedule", "obs_mode", "cameras", "image_size", "near_field_m", "head", "flow_steps", "still_cap_steps"},
                         {"no_resume", "own_action_norm", "object_axes"});
   if (!args.ok()) {
     std::fprintf(stderr, "flare train: %s\n", args.status().ToString().c_str());
@@ -43,7 +43,8 @@ int RunTrain(const std::vector<std::string>& argv) {
                     IntOpt{"threads", &o.num_threads}, IntOpt{"checkpoint_every", &o.checkpoint_every},
                     IntOpt{"eval_every", &o.eval_every}, IntOpt{"hidden", &o.model.hidden},
                     IntOpt{"chunk", &o.model.chunk}, IntOpt{"max_demos", &o.max_demos},
-                    IntOpt{"image_size", &o.model.image_size}, IntOpt{"flow_steps", &o.model.flow_steps}}) {
+                    IntOpt{"image_size", &o.model.image_size}, IntOpt{"flow_steps", &o.model.flow_steps},
+                    IntOpt{"still_cap_steps", &o.model.still_cap_steps}}) {
     auto v = args->GetInt(io.key, *io.out);
     if (!v.ok()) {
       std::fprintf(stderr, "flare train: %s\n", v.status().ToString().c_str());
@@ -97,7 +98,7 @@ int RunTrain(const std::vector<std::string>& argv) {
 
 const CommandRegistrar kReg("train",
                             "train --data A.hdf5[,B.hdf5] --out DIR [--backbone DIR --adapter NAME --rank R] [--steps N] [--lr R --lr_schedule constant|cosine]\n"
-                            "                                 [--obs_mode low_dim|rgb --cameras A,B --image_size 84] [--near_field_m 0.02] [--object_axes]\n"
+                            "                                 [--obs_mode low_dim|rgb --cameras A,B --image_size 84] [--near_field_m 0.02] [--object_axes] [--still_cap_steps 10]\n"
                             "                                 [--head regression|flow --flow_steps 10] [--own_action_norm]\n"
                             "                                 train the policy backbone, or a LoRA adapter on a frozen backbone",
                             &RunTrain);

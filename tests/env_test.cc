@@ -11,6 +11,7 @@
 
 #include "core/sim/expert.h"
 #include "core/sim/model_builder.h"
+#include "core/sim/still.h"
 
 namespace flare::sim {
 namespace {
@@ -334,6 +335,25 @@ TEST(EnvTest, DropFaultReleasesAHeldObject) {
   ASSERT_TRUE(env->InjectFault({FaultKind::kDropObject, "", 0.0, 0}).ok());
   for (int k = 0; k < 6; ++k) ASSERT_TRUE(env->Step({0, 0, 0, 0, 0, 0, 1}).ok());  // asks to keep it closed
   EXPECT_FALSE(env->IsGrasping("cubeA"));
+}
+
+TEST(EnvTest, StillStepsCountHeldStillStepsAndRestartOnMotionAndRestore) {
+  auto env = MakeEnv("stack_d0");
+  ASSERT_TRUE(env->Reset(3).ok());
+  auto still = [&] { return env->Observe(false).low_dim.at(kStillStepsKey).at(0); };
+  EXPECT_EQ(still(), 0);
+  // Holding the pose: the settled arm moves well under a millimetre a step.
+  for (int t = 0; t < 6; ++t) ASSERT_TRUE(env->Step(kHold).ok());
+  EXPECT_EQ(still(), 6);
+  const std::vector<double> state = env->GetState();
+  // Moving (1 cm a step at full scale along x): the count restarts.
+  ASSERT_TRUE(env->Step({1, 0, 0, 0, 0, 0, -1}).ok());
+  EXPECT_EQ(still(), 0);
+  ASSERT_TRUE(env->Step(kHold).ok());
+  ASSERT_TRUE(env->Step(kHold).ok());
+  EXPECT_LT(still(), 2) << "the hand is still decelerating";
+  ASSERT_TRUE(env->SetState(state).ok());
+  EXPECT_EQ(still(), 0) << "a restored state starts its count afresh";
 }
 
 }  // namespace

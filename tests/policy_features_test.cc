@@ -7,6 +7,10 @@
 
 #include <cmath>
 
+#include "core/sim/env.h"
+#include "core/sim/expert.h"
+#include "core/sim/still.h"
+
 namespace flare::policy {
 namespace {
 
@@ -205,6 +209,79 @@ TEST(FeaturesTest, RejectsUnknownHeadBadFlowStepsAndBadNearField) {
   r = ParseModelConfig(with("\"near_field_m\": 0.02", "\"near_field_m\": -1"), "cfg");
   EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument);
   EXPECT_THAT(std::string(r.status().message()), HasSubstr("near_field_m must be a number in [0, 1]"));
+}
+
+TEST(FeaturesTest, StillStepsAppendTheCappedCountLast) {
+  auto o = Obs();
+  o["robot0_eef_still_steps"] = {4};
+  auto f = LowDimFeatures(o, 2, 0, false, 10);
+  ASSERT_TRUE(f.ok()) << f.status();
+  ASSERT_EQ(static_cast<int>(f->size()), ModelConfig::LowDimFeatureDim(2, 0, false, 10));
+  EXPECT_EQ(static_cast<int>(f->size()), 15 + 16 * 2 + 1);
+  EXPECT_FLOAT_EQ(f->back(), 0.4f);
+  o["robot0_eef_still_steps"] = {25};
+  EXPECT_FLOAT_EQ(LowDimFeatures(o, 2, 0, false, 10)->back(), 1.0f) << "capped";
+  // Without the option the key is ignored; with it, it must be there and be a count.
+  EXPECT_EQ(static_cast<int>(LowDimFeatures(o, 2).value().size()), 15 + 16 * 2);
+  o["robot0_eef_still_steps"] = {-1};
+  auto r = LowDimFeatures(o, 2, 0, false, 10);
+  EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(r.status().message()), HasSubstr("'robot0_eef_still_steps' is negative"));
+  o.erase("robot0_eef_still_steps");
+  r = LowDimFeatures(o, 2, 0, false, 10);
+  EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(r.status().message()), HasSubstr("lacks low_dim key 'robot0_eef_still_steps'"));
+}
+
+TEST(FeaturesTest, StillStepsOfATrajectoryRestartWhenTheHandMoves) {
+  // Steps of 0.5 mm, 0.5 mm, 2 mm, 0 and 0.9 mm.
+  const std::vector<std::array<double, 3>> p = {
+      {0, 0, 1}, {0.0005, 0, 1}, {0.001, 0, 1}, {0.003, 0, 1}, {0.003, 0, 1}, {0.003, 0.0009, 1}};
+  EXPECT_EQ(StillStepsOfTrajectory(p), (std::vector<int>{0, 1, 2, 0, 1, 2}));
+  EXPECT_TRUE(StillStepsOfTrajectory({}).empty());
+}
+
+TEST(FeaturesTest, StillStepsCapRoundTripsAndIsRangeChecked) {
+  ModelConfig c = ConfigWithNorm("regression", 0);
+  c.still_cap_steps = 10;
+  c.norm.obs_mean.assign(c.FeatureDim(), 0.0f);
+  c.norm.obs_std.assign(c.FeatureDim(), 1.0f);
+  std::string text = ModelConfigToJson(c);
+  auto back = ParseModelConfig(text, "cfg");
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_EQ(back->still_cap_steps, 10);
+  EXPECT_EQ(back->FeatureDim(), 15 + 16 + 1);
+  const std::string key = "\"still_cap_steps\": 10";
+  const size_t at = text.find(key);
+  ASSERT_NE(at, std::string::npos);
+  auto r = ParseModelConfig(text.replace(at, key.size(), "\"still_cap_steps\": -2"), "cfg");
+  EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(r.status().message()), HasSubstr("still_cap_steps must be an integer in [0, 1000]"));
+  // Configs written before the option read as without it.
+  EXPECT_EQ(ParseModelConfig(ModelConfigToJson(ConfigWithNorm("regression", 0)), "cfg")->still_cap_steps, 0);
+}
+
+TEST(FeaturesTest, StillStepsFromRecordedPositionsMatchTheSimulators) {
+  // The trainer derives the count from recorded hand positions; the simulator reports it. On an
+  // expert episode (which pauses before every grasp and release) the two must agree step by step.
+  auto spec = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), "stack_d0");
+  ASSERT_TRUE(spec.ok()) << spec.status();
+  auto env = sim::Env::Create(*spec);
+  ASSERT_TRUE(env.ok()) << env.status();
+  ASSERT_TRUE((*env)->Reset(11).ok());
+  auto expert = sim::ScriptedExpert::Create(*spec, 11);
+  ASSERT_TRUE(expert.ok()) << expert.status();
+  std::vector<std::array<double, 3>> eef_pos_m;
+  std::vector<int> reported;
+  auto ep = sim::RunExpertEpisode(**env, **expert, [&](const sim::Observation& obs, const sim::Action&, const sim::StepResult&) {
+    const auto& p = obs.low_dim.at("robot0_eef_pos");
+    eef_pos_m.push_back({p[0], p[1], p[2]});
+    reported.push_back(static_cast<int>(obs.low_dim.at(sim::kStillStepsKey).at(0)));
+  });
+  ASSERT_TRUE(ep.ok()) << ep.status();
+  ASSERT_GT(reported.size(), 50u);
+  EXPECT_EQ(StillStepsOfTrajectory(eef_pos_m), reported);
+  EXPECT_GE(*std::max_element(reported.begin(), reported.end()), 3) << "the expert's pauses show in the count";
 }
 
 }  // namespace

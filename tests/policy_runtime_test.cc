@@ -172,6 +172,32 @@ TEST_F(TrainedModel, ABackboneWithObjectAxesKeepsThemForItsAdaptersAndInfers) {
   EXPECT_EQ(res->chunk.size(), static_cast<size_t>(c.chunk));
 }
 
+TEST_F(TrainedModel, ABackboneWithStillStepsTrainsOnDataWithoutTheKeyAndAsksForIt) {
+  // The synthetic data has no robot0_eef_still_steps: the trainer counts it from the positions.
+  const std::string dir = Fresh("still");
+  TrainOptions o = SmallOptions(*data_, dir, 50);
+  o.model.still_cap_steps = 10;
+  ASSERT_TRUE(Train(o).ok());
+  auto policy = Policy::Load(dir);
+  ASSERT_TRUE(policy.ok()) << policy.status();
+  EXPECT_EQ((*policy)->config().still_cap_steps, 10);
+  const std::vector<std::string> keys = (*policy)->RequiredLowDimKeys();
+  EXPECT_NE(std::find(keys.begin(), keys.end(), "robot0_eef_still_steps"), keys.end());
+  InferRequest r = Request(kBaseAdapterId, 0.0);
+  auto missing = (*policy)->Infer(r);
+  EXPECT_EQ(missing.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(missing.status().message()), HasSubstr("robot0_eef_still_steps"));
+  r.low_dim["robot0_eef_still_steps"] = {3};
+  auto res = (*policy)->Infer(r);
+  ASSERT_TRUE(res.ok()) << res.status();
+  EXPECT_EQ(res->chunk.size(), static_cast<size_t>((*policy)->config().chunk));
+  o.model.obs_mode = "rgb";
+  o.out_dir = Fresh("still_rgb");
+  auto rgb = Train(o);
+  EXPECT_EQ(rgb.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(rgb.status().message()), HasSubstr("still_cap_steps is a low_dim feature"));
+}
+
 TEST_F(TrainedModel, UnknownHeadIsRejectedBeforeAnyWork) {
   TrainOptions o = SmallOptions(*data_, Fresh("bad_head"), 10);
   o.model.head = "diffusion";

@@ -6,6 +6,7 @@
 #include "Eigen/Geometry"
 #include "absl/strings/str_cat.h"
 #include "core/policy/rgb_obs.h"
+#include "core/sim/still.h"
 #include "nlohmann/json.hpp"
 
 namespace flare::policy {
@@ -39,6 +40,13 @@ absl::Status ParseLowDimFeatureOptions(const nlohmann::json& j, const std::strin
   if (j.contains("object_axes")) {
     if (!j["object_axes"].is_boolean()) return bad(absl::StrCat("object_axes must be true or false (got ", j["object_axes"].dump(), ")"));
     c->object_axes = j["object_axes"].get<bool>();
+  }
+  if (j.contains("still_cap_steps")) {
+    const json& v = j["still_cap_steps"];
+    if (!v.is_number_integer() || v.get<int64_t>() < 0 || v.get<int64_t>() > 1000) {
+      return bad(absl::StrCat("still_cap_steps must be an integer in [0, 1000] control steps (got ", v.dump(), ")"));
+    }
+    c->still_cap_steps = v.get<int>();
   }
   return absl::OkStatus();
 }
@@ -84,6 +92,7 @@ absl::StatusOr<ModelConfig> ParseModelConfig(const std::string& json_text, const
   if (auto s = ParseLowDimFeatureOptions(j, source, &c); !s.ok()) return s;
   if (c.obs_mode == "rgb" && c.near_field_m > 0) return bad("near_field_m needs object poses (obs_mode low_dim)");
   if (c.obs_mode == "rgb" && c.object_axes) return bad("object_axes needs object poses (obs_mode low_dim)");
+  if (c.obs_mode == "rgb" && c.still_cap_steps > 0) return bad("still_cap_steps is a low_dim feature (obs_mode low_dim)");
   if (c.lang_dim % c.lang_heads != 0) return bad("lang_dim must be a multiple of lang_heads");
   if (!j.contains("normalization") || !j["normalization"].is_object()) return bad("missing normalization");
   const json& n = j["normalization"];
@@ -118,6 +127,7 @@ std::string ModelConfigToJson(const ModelConfig& c) {
               {"act_mean", c.norm.act_mean}, {"act_std", c.norm.act_std}}}};
   if (c.near_field_m > 0) j["near_field_m"] = c.near_field_m;
   if (c.object_axes) j["object_axes"] = true;
+  if (c.still_cap_steps > 0) j["still_cap_steps"] = c.still_cap_steps;
   if (c.head == "flow") j["flow_steps"] = c.flow_steps;
   if (c.obs_mode == "rgb") {
     j["cameras"] = c.cameras;
@@ -127,7 +137,8 @@ std::string ModelConfigToJson(const ModelConfig& c) {
 }
 
 absl::StatusOr<std::vector<float>> LowDimFeatures(const std::map<std::string, std::vector<double>>& low_dim,
-                                                  int max_objects, double near_field_m, bool object_axes) {
+                                                  int max_objects, double near_field_m, bool object_axes,
+                                                  int still_cap_steps) {
   auto get = [&](const char* key, size_t size) -> absl::StatusOr<const std::vector<double>*> {
     auto it = low_dim.find(key);
     if (it == low_dim.end()) return absl::InvalidArgumentError(absl::StrCat("observation lacks low_dim key '", key, "'"));
@@ -160,7 +171,7 @@ absl::StatusOr<std::vector<float>> LowDimFeatures(const std::map<std::string, st
   }
   std::vector<float> f;
   const int per_object = ModelConfig::PerObjectFeatures(near_field_m);
-  f.reserve(ModelConfig::LowDimFeatureDim(max_objects, near_field_m, object_axes));
+  f.reserve(ModelConfig::LowDimFeatureDim(max_objects, near_field_m, object_axes, still_cap_steps));
   for (double v : **pos) f.push_back(static_cast<float>(v));
   for (double v : **quat) f.push_back(static_cast<float>(v));
   for (double v : **grip) f.push_back(static_cast<float>(v));
@@ -205,7 +216,24 @@ absl::StatusOr<std::vector<float>> LowDimFeatures(const std::map<std::string, st
       }
     }
   }
+  if (still_cap_steps > 0) {
+    auto still = get(sim::kStillStepsKey, 1);
+    if (!still.ok()) return still.status();
+    const double n = (**still)[0];
+    if (n < 0) return absl::InvalidArgumentError(absl::StrCat("observation key '", sim::kStillStepsKey, "' is negative (", n, ")"));
+    f.push_back(static_cast<float>(std::min<double>(n, still_cap_steps) / still_cap_steps));
+  }
   return f;
+}
+
+std::vector<int> StillStepsOfTrajectory(const std::vector<std::array<double, 3>>& p) {
+  std::vector<int> n(p.size(), 0);
+  for (size_t t = 1; t < p.size(); ++t) {
+    const double d = std::sqrt((p[t][0] - p[t - 1][0]) * (p[t][0] - p[t - 1][0]) + (p[t][1] - p[t - 1][1]) * (p[t][1] - p[t - 1][1]) +
+                               (p[t][2] - p[t - 1][2]) * (p[t][2] - p[t - 1][2]));
+    n[t] = sim::NextStillSteps(n[t - 1], d);
+  }
+  return n;
 }
 
 std::vector<int64_t> Tokenize(const std::string& instruction, int vocab_size, int max_tokens) {

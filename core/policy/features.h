@@ -52,17 +52,22 @@ struct ModelConfig {
   // how far an object is tilted and which way, unchanged when the axis flips (a pod is alike end to
   // end) and continuous where a quaternion is not (docs/policy.md). False for models made before it.
   bool object_axes = false;
+  // When > 0, the feature vector ends with min(n, still_cap_steps) / still_cap_steps, n the
+  // observation's robot0_eef_still_steps (control steps the hand has held still): the expert holds
+  // still for a few steps before it closes or lets go, and without the count every observation of
+  // that pause looks alike (docs/policy.md). 0 for models made before it.
+  int still_cap_steps = 0;
   Normalizer norm;
 
   // Inputs the flow head adds to trunk.fc0: the noisy chunk (K x 7) and the flow time's sinusoidal
   // embedding (kFlowTimeFeatures); 0 for regression.
   static constexpr int kFlowTimeFeatures = 32;
   int FlowInputDim() const { return head == "flow" ? chunk * action_dim + kFlowTimeFeatures : 0; }
-  int FeatureDim() const { return LowDimFeatureDim(max_objects, near_field_m, object_axes); }
+  int FeatureDim() const { return LowDimFeatureDim(max_objects, near_field_m, object_axes, still_cap_steps); }
   // The low_dim feature vector's length (LowDimFeatures below).
-  static int LowDimFeatureDim(int max_objects, double near_field_m, bool object_axes) {
+  static int LowDimFeatureDim(int max_objects, double near_field_m, bool object_axes, int still_cap_steps = 0) {
     return 15 + PerObjectFeatures(near_field_m) * max_objects +
-           (object_axes ? kGripperAxisFeatures + kObjectAxisFeatures * max_objects : 0);
+           (object_axes ? kGripperAxisFeatures + kObjectAxisFeatures * max_objects : 0) + (still_cap_steps > 0 ? 1 : 0);
   }
   static int PerObjectFeatures(double near_field_m) { return near_field_m > 0 ? 19 : 16; }
   static constexpr int kGripperAxisFeatures = 6;
@@ -75,7 +80,7 @@ struct ModelConfig {
 // or normalisation vectors whose sizes disagree with FeatureDim()/action_dim or hold std <= 0.
 absl::StatusOr<ModelConfig> ParseModelConfig(const std::string& json_text, const std::string& source);
 std::string ModelConfigToJson(const ModelConfig& config);
-// Reads the optional near_field_m and object_axes (the low_dim layout's options) of a parsed
+// Reads the optional near_field_m, object_axes and still_cap_steps (the low_dim layout's options) of a parsed
 // config object into `config`: INVALID_ARGUMENT naming `source` and the field when one is out of
 // range or of the wrong type. Shared by native and TorchScript model configs.
 absl::Status ParseLowDimFeatureOptions(const nlohmann::json& config_json, const std::string& source, ModelConfig* config);
@@ -87,10 +92,16 @@ absl::Status ParseLowDimFeatureOptions(const nlohmann::json& config_json, const 
 // concatenates them); with near_field_m > 0, then tanh(position relative to the end effector /
 // near_field_m) (3); with object_axes, after all slots, the gripper's x and z axes (world frame, 3
 // each) and per slot the entries xx, yy, zz, xy, xz, yz of a a^T for the object's z axis a (world
-// frame; zero in unused slots).
+// frame; zero in unused slots); with still_cap_steps > 0, last, the capped and scaled count of
+// robot0_eef_still_steps (sim::kStillStepsKey; it must then be present, one value >= 0).
 // INVALID_ARGUMENT naming the key: missing, wrong size, more objects than slots, or non-finite values.
 absl::StatusOr<std::vector<float>> LowDimFeatures(const std::map<std::string, std::vector<double>>& low_dim,
-                                                  int max_objects, double near_field_m = 0, bool object_axes = false);
+                                                  int max_objects, double near_field_m = 0, bool object_axes = false,
+                                                  int still_cap_steps = 0);
+// robot0_eef_still_steps along a recorded trajectory, from its robot0_eef_pos alone (3 values per
+// step), by the simulator's rule (sim::NextStillSteps): data recorded before the key existed
+// gives the count the simulator would have reported.
+std::vector<int> StillStepsOfTrajectory(const std::vector<std::array<double, 3>>& eef_pos_m);
 
 // The world-frame yaw of a body's x axis, from a quaternion stored x, y, z, w (robomimic's order).
 double HeadingOfQuatXyzw(const double* q_xyzw);

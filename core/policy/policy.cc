@@ -13,6 +13,7 @@
 #include "core/policy/safetensors.h"
 #include "core/policy/torchscript_model.h"
 #include "core/policy/vla_net.h"
+#include "core/sim/still.h"
 
 namespace flare::policy {
 namespace {
@@ -268,7 +269,7 @@ std::vector<absl::StatusOr<InferResult>> Policy::InferBatch(const std::vector<In
     }
     auto f = impl_->ts ? impl_->ts->Features(r.low_dim)
              : rgb     ? ProprioFeatures(r.low_dim)
-                       : LowDimFeatures(r.low_dim, c.max_objects, c.near_field_m, c.object_axes);
+                       : LowDimFeatures(r.low_dim, c.max_objects, c.near_field_m, c.object_axes, c.still_cap_steps);
     if (!f.ok()) {
       results[i] = f.status();
       continue;
@@ -402,7 +403,9 @@ const ModelConfig& Policy::config() const { return impl_->ts ? impl_->ts->spec()
 std::vector<std::string> Policy::RequiredLowDimKeys() const {
   if (impl_->ts) return impl_->ts->RequiredLowDimKeys();
   if (config().obs_mode == "rgb") return {"robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos"};
-  return {"robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object"};
+  std::vector<std::string> keys = {"robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object"};
+  if (config().still_cap_steps > 0) keys.push_back(sim::kStillStepsKey);
+  return keys;
 }
 bool Policy::is_torchscript() const { return impl_->ts != nullptr; }
 const std::string& Policy::adapter_root() const { return impl_->adapter_root; }

@@ -10,6 +10,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
+#include "core/sim/still.h"
 #include "absl/strings/str_split.h"
 #include "core/policy/safetensors.h"
 #include "nlohmann/json.hpp"
@@ -78,7 +79,7 @@ absl::StatusOr<TorchScriptConfig> ParseTorchScriptConfig(const std::string& json
   }
   if (!j.is_object()) return bad("not a JSON object");
   static const std::set<std::string> kKnown = {"format",       "module_file", "chunk",        "action_dim",
-                                               "features",     "max_objects", "near_field_m", "object_axes",
+                                               "features",     "max_objects", "near_field_m", "object_axes", "still_cap_steps",
                                                "low_dim_keys", "vocab_size",  "max_tokens",   "normalization",
                                                "description"};
   for (const auto& [k, v] : j.items()) {
@@ -125,7 +126,7 @@ absl::StatusOr<TorchScriptConfig> ParseTorchScriptConfig(const std::string& json
     if (auto s = ParseLowDimFeatureOptions(j, source, &m); !s.ok()) return s;
     c.feature_dim = m.FeatureDim();
   } else {
-    for (const char* key : {"max_objects", "near_field_m", "object_axes"}) {
+    for (const char* key : {"max_objects", "near_field_m", "object_axes", "still_cap_steps"}) {
       if (j.contains(key)) return bad(absl::StrCat(key, " is only for features \"flare_low_dim\""));
     }
     if (!j.contains("low_dim_keys") || !j["low_dim_keys"].is_array() || j["low_dim_keys"].empty()) {
@@ -231,7 +232,11 @@ absl::StatusOr<std::unique_ptr<TorchScriptModel>> TorchScriptModel::Load(const s
 }
 
 std::vector<std::string> TorchScriptModel::RequiredLowDimKeys() const {
-  if (spec_.features == "flare_low_dim") return {"robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object"};
+  if (spec_.features == "flare_low_dim") {
+    std::vector<std::string> keys = {"robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object"};
+    if (spec_.model.still_cap_steps > 0) keys.push_back(sim::kStillStepsKey);
+    return keys;
+  }
   std::vector<std::string> out;
   for (const auto& k : spec_.keys) out.push_back(k.key);
   return out;
@@ -252,7 +257,8 @@ std::map<std::string, std::pair<int64_t, int64_t>> TorchScriptModel::LinearShape
 absl::StatusOr<std::vector<float>> TorchScriptModel::Features(
     const std::map<std::string, std::vector<double>>& low_dim) const {
   if (spec_.features == "flare_low_dim") {
-    return LowDimFeatures(low_dim, spec_.model.max_objects, spec_.model.near_field_m, spec_.model.object_axes);
+    return LowDimFeatures(low_dim, spec_.model.max_objects, spec_.model.near_field_m, spec_.model.object_axes,
+                          spec_.model.still_cap_steps);
   }
   std::vector<float> f;
   f.reserve(spec_.feature_dim);

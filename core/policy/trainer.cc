@@ -14,6 +14,7 @@
 #include "core/policy/rgb_obs.h"
 #include "core/policy/safetensors.h"
 #include "core/policy/vla_net.h"
+#include "core/sim/still.h"
 #include "core/sim/task_spec.h"
 #include "nlohmann/json.hpp"
 
@@ -81,9 +82,31 @@ absl::Status LoadData(const TrainOptions& o, const ModelConfig& config, Data* d)
       s.demos++;
       const int64_t start = static_cast<int64_t>(s.mask.size());
       const int64_t n = static_cast<int64_t>(rec->actions.size());
+      // The held-still count, from the recorded hand positions by the simulator's rule (data
+      // recorded before the key existed lacks it; where it has it, the two agree).
+      std::vector<int> still;
+      if (config.still_cap_steps > 0) {
+        std::vector<std::array<double, 3>> eef_pos_m;
+        for (int64_t t = 0; t < n; ++t) {
+          auto it = rec->observations[t].low_dim.find("robot0_eef_pos");
+          if (it == rec->observations[t].low_dim.end() || it->second.size() != 3) {
+            return absl::InvalidArgumentError(absl::StrCat(path, " ", names[i], " step ", t, ": no robot0_eef_pos (3 values) to count held-still steps from"));
+          }
+          eef_pos_m.push_back({it->second[0], it->second[1], it->second[2]});
+        }
+        still = StillStepsOfTrajectory(eef_pos_m);
+      }
       for (int64_t t = 0; t < n; ++t) {
-        const sim::Observation& obs = rec->observations[t];
-        auto f = config.obs_mode == "rgb" ? ProprioFeatures(obs.low_dim) : LowDimFeatures(obs.low_dim, config.max_objects, config.near_field_m, config.object_axes);
+        const sim::Observation& recorded = rec->observations[t];
+        sim::Observation with_still;
+        if (!still.empty()) {
+          with_still.low_dim = recorded.low_dim;
+          with_still.low_dim[sim::kStillStepsKey] = {static_cast<double>(still[t])};
+        }
+        const sim::Observation& obs = still.empty() ? recorded : with_still;
+        auto f = config.obs_mode == "rgb" ? ProprioFeatures(obs.low_dim)
+                                          : LowDimFeatures(obs.low_dim, config.max_objects, config.near_field_m,
+                                                           config.object_axes, config.still_cap_steps);
         if (!f.ok()) return absl::InvalidArgumentError(absl::StrCat(path, " ", names[i], " step ", t, ": ", f.status().message()));
         if (config.obs_mode == "rgb") {
           if (auto st = AppendCameraImages(obs.images, config, &s.images); !st.ok()) {
@@ -202,6 +225,12 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
   }
   if (o.model.near_field_m > 0 && o.model.obs_mode == "rgb") {
     return absl::InvalidArgumentError("near_field_m needs object poses (obs_mode low_dim)");
+  }
+  if (o.model.still_cap_steps < 0 || o.model.still_cap_steps > 1000) {
+    return absl::InvalidArgumentError(absl::StrCat("still_cap_steps must be in [0, 1000] control steps, got ", o.model.still_cap_steps));
+  }
+  if (o.model.still_cap_steps > 0 && o.model.obs_mode == "rgb") {
+    return absl::InvalidArgumentError("still_cap_steps is a low_dim feature (obs_mode low_dim)");
   }
   if (o.model.object_axes && o.model.obs_mode == "rgb") {
     return absl::InvalidArgumentError("object_axes needs object poses (obs_mode low_dim)");

@@ -1,4 +1,5 @@
 #include "core/sim/env.h"
+#include "core/sim/still.h"
 
 #include "core/common/status_macros.h"
 
@@ -110,6 +111,7 @@ struct Env::Impl : public SceneQuery {
   std::map<std::string, int> free_dof_of;
   std::map<std::string, Pose> initial_pose;
   int step_count = 0;
+  int still_steps = 0;  // control steps in a row the grip site moved less than kStillStepTol_m
   int drop_steps_remaining = 0;  // a drop fault holds the gripper open for this many steps
   std::vector<double>* control_log = nullptr;  // benchmark only
 
@@ -446,6 +448,7 @@ absl::Status Env::Reset(uint64_t seed) {
   s.PhysicsSteps(100);
   d->time = 0;
   s.step_count = 0;
+  s.still_steps = 0;
   s.initial_pose.clear();
   for (const auto& o : s.built.objects) s.initial_pose[o.name] = s.ObjectPose_W(o.name);
   return absl::OkStatus();
@@ -479,6 +482,7 @@ absl::Status Env::ResetToLayout(uint64_t seed, const SceneLayout& layout) {
   RETURN_IF_ERROR(s.HoldOpenAndSettle());
   d->time = 0;
   s.step_count = 0;
+  s.still_steps = 0;
   s.initial_pose.clear();
   for (const auto& o : s.built.objects) s.initial_pose[o.name] = s.ObjectPose_W(o.name);
   return absl::OkStatus();
@@ -508,6 +512,7 @@ absl::StatusOr<StepResult> Env::Step(const Action& action) {
   }
   if (s.drop_steps_remaining > 0) --s.drop_steps_remaining;
   ++s.step_count;
+  s.still_steps = NextStillSteps(s.still_steps, (s.osc->SitePose_W(s.d.get()).p - X_WE.p).norm());
   StepResult r;
   r.success = Success();
   r.reward = r.success ? 1.0 : 0.0;
@@ -527,6 +532,7 @@ Observation Env::Observe(bool with_images) const {
   o.low_dim["robot0_eef_pos"] = {X_WE.p.x(), X_WE.p.y(), X_WE.p.z()};
   o.low_dim["robot0_eef_quat"] = xyzw(X_WE.q);
   o.low_dim["robot0_gripper_qpos"] = {d->qpos[s.finger_qpos[0]], -d->qpos[s.finger_qpos[1]]};
+  o.low_dim[kStillStepsKey] = {static_cast<double>(s.still_steps)};
   std::vector<double> q(7), qd(7);
   for (int i = 0; i < 7; ++i) {
     q[i] = d->qpos[s.arm_qpos[i]];
@@ -627,6 +633,7 @@ absl::Status Env::SetState(const std::vector<double>& st) {
   for (int i = 0; i < m->nu; ++i) d->ctrl[i] = st[k++];
   s.step_count = static_cast<int>(st[k++]);
   s.drop_steps_remaining = static_cast<int>(st[k++]);
+  s.still_steps = 0;  // not in the state: a restored state starts its count afresh
   s.pad_touched[0].clear();
   s.pad_touched[1].clear();
   // mj_forward overwrites qacc_warmstart; restore it so the next step starts the solver exactly
@@ -659,6 +666,7 @@ absl::Status Env::SetFlatState(const std::vector<double>& flat) {
   std::copy(flat.begin() + 1 + m->nq, flat.end(), d->qvel);
   std::fill(d->qacc_warmstart, d->qacc_warmstart + m->nv, 0.0);
   mj_forward(m, d);
+  impl_->still_steps = 0;
   return absl::OkStatus();
 }
 
@@ -673,6 +681,7 @@ absl::Status Env::HomeArm(uint64_t seed) {
   }
   std::fill(d->qacc_warmstart, d->qacc_warmstart + m->nv, 0.0);
   RETURN_IF_ERROR(s.HoldOpenAndSettle());
+  s.still_steps = 0;
   return absl::OkStatus();
 }
 
