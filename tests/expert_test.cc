@@ -2,6 +2,8 @@
 // are measured by `flare demos --all --n 100` (docs/experts.md), not here.
 #include "core/sim/expert.h"
 
+#include "core/sim/still.h"
+
 #include <gtest/gtest.h>
 
 namespace flare::sim {
@@ -75,6 +77,36 @@ INSTANTIATE_TEST_SUITE_P(AllTasks, ExpertTest,
                          ::testing::Values("stack_d0", "stack_d1", "stack_three_d0", "stack_three_d1", "coffee_d0",
                                            "coffee_d1", "threading_d0", "three_piece_assembly_d0",
                                            "three_piece_assembly_d1"));
+
+TEST(ExpertSettleTest, SettlingBeforeReleaseHoldsStillOnTheTargetBeforeEveryLetGo) {
+  auto spec = LoadTaskSpec(DefaultTaskConfigDir(), "stack_three_d0");
+  ASSERT_TRUE(spec.ok()) << spec.status();
+  for (bool settle : {false, true}) {
+    spec->expert_settle_before_release = settle;
+    auto env = Env::Create(*spec);
+    ASSERT_TRUE(env.ok()) << env.status();
+    ASSERT_TRUE((*env)->Reset(2).ok());
+    auto expert = ScriptedExpert::Create(*spec, 2);
+    ASSERT_TRUE(expert.ok());
+    // The held-still count at each close-to-open switch of the gripper command.
+    std::vector<int> still_at_release;
+    double last_gripper = -1;
+    auto ep = RunExpertEpisode(**env, **expert, [&](const Observation& obs, const Action& a, const StepResult&) {
+      if (last_gripper > 0 && a[6] < 0) still_at_release.push_back(static_cast<int>(obs.low_dim.at(kStillStepsKey)[0]));
+      last_gripper = a[6];
+    });
+    ASSERT_TRUE(ep.ok()) << ep.status();
+    EXPECT_TRUE(ep->success) << "settle " << settle;
+    ASSERT_EQ(still_at_release.size(), 2u) << "settle " << settle;
+    for (int n : still_at_release) {
+      if (settle) {
+        EXPECT_GE(n, 3) << "the hand holds still for the pause (3-6 steps) before it lets go";
+      } else {
+        EXPECT_LT(n, 3) << "without settling the expert lets go while it presses down";
+      }
+    }
+  }
+}
 
 }  // namespace
 }  // namespace flare::sim

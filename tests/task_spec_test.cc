@@ -157,5 +157,18 @@ TEST(TaskSpecTest, ShippedConfigsAreTheNineTasks) {
   }
 }
 
+TEST(TaskSpecTest, ExpertSettleBeforeReleaseIsOffByDefaultAndMustBeABoolean) {
+  EXPECT_FALSE(ParseTaskSpec(kValid, "t.json")->expert_settle_before_release);
+  std::string text = kValid;
+  text.replace(text.find("\"instruction\""), 0, "\"expert_settle_before_release\": true, ");
+  auto spec = ParseTaskSpec(text, "t.json");
+  ASSERT_TRUE(spec.ok()) << spec.status();
+  EXPECT_TRUE(spec->expert_settle_before_release);
+  text.replace(text.find("true"), 4, "1");
+  spec = ParseTaskSpec(text, "t.json");
+  EXPECT_EQ(spec.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(spec.status().message(), HasSubstr("expert_settle_before_release"));
+}
+
 }  // namespace
 }  // namespace flare::sim

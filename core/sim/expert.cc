@@ -251,6 +251,12 @@ void AddPlace(std::vector<Phase>& plan, const std::string& object, std::function
     plan[i].hold_object = object;
     plan[i].retry_from = approach;
   }
+  if (lower.settle_before_release) {
+    auto settle_at = std::make_shared<Pose>();
+    // Two steps more than the pause: the pressing hand takes about two to come to rest.
+    plan.push_back({"settle_" + object, [=](const Env&) { return *settle_at; }, kClose, 1.0, 10.0,
+                    st.pause_steps + 2, st.pause_steps + 2, 1.0, [=](const Env& env) { *settle_at = env.EefPose_W(); }});
+  }
   plan.push_back({"release_" + object, [=](const Env& env) { return env.EefPose_W(); }, st.open, 1.0, 10.0,
                   st.pause_steps + 2, st.pause_steps + 2});
   auto retreat = std::make_shared<Pose>();

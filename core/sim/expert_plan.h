@@ -79,6 +79,7 @@ struct LowerStyle {
   double press_m = 0.0;             // the lowering target lies this far below the goal
   double done_below_goal_m = 0.0;   // lowering ends when the object is this far below the goal
   bool no_rise_in_align = false;    // the align phase holds an overshot height instead of climbing
+  bool settle_before_release = false;  // hold still, closed, for the pause before letting go
 };
 // Place the held object: carry above the goal, align there, lower, release, retreat.
 void AddPlace(std::vector<Phase>& plan, const std::string& object, std::function<PlaceGoal(const Env&)> goal,

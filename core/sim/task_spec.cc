@@ -83,6 +83,12 @@ absl::StatusOr<TaskSpec> ParseTaskSpec(const std::string& json_text, const std::
     if (spec.horizon_steps < 1 || spec.horizon_steps > 100000) {
       return FieldError(source, "horizon_steps", absl::StrCat("must be in [1, 100000], got ", spec.horizon_steps));
     }
+    if (j.contains("expert_settle_before_release")) {
+      if (!j["expert_settle_before_release"].is_boolean()) {
+        return FieldError(source, "expert_settle_before_release", "must be true or false");
+      }
+      spec.expert_settle_before_release = j["expert_settle_before_release"].get<bool>();
+    }
     for (const json& p : j.at("placement")) {
       PlacementRange r;
       if (!p.contains("object")) return FieldError(source, "placement[].object", "missing");

@@ -79,6 +79,10 @@ struct TaskSpec {
   int nearest_k = 3;
   std::vector<ResetSkill> reset_skills;
   double agentview_distance_scale = 1.0;  // D1 variants of Stack use a wider front view
+  // The stack experts hold the placed cube still, closed, for their pause before letting go
+  // (off: they let go while still pressing down, so no demo shows a hand held still on the target
+  // before a release; docs/policy.md, the held-still count).
+  bool expert_settle_before_release = false;
   std::string source_path;                // the file it came from, for messages
   // Set on a reset skill's own environment (MakeResetTaskSpec): Env::Reset then builds failure
   // scenes from `failure_assets` (stage 4) and Env::Success is the skill's success condition.
