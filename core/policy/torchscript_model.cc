@@ -10,9 +10,9 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
-#include "core/sim/still.h"
 #include "absl/strings/str_split.h"
 #include "core/policy/safetensors.h"
+#include "core/sim/still.h"
 #include "nlohmann/json.hpp"
 
 namespace flare::policy::internal {
