@@ -23,6 +23,17 @@ std::map<std::string, std::vector<double>> Obs() {
           {"object", {0.3, 0.2, 0.8, 0, 0, std::sin(0.25), std::cos(0.25)}}};
 }
 
+// Parses a model config's text with its first `from` replaced by `to` (a failure when `from` is
+// not in it).
+absl::Status ParseWithReplaced(std::string text, const std::string& from, const std::string& to) {
+  const size_t at = text.find(from);
+  if (at == std::string::npos) {
+    ADD_FAILURE() << "no " << from << " in the config";
+    return absl::OkStatus();
+  }
+  return ParseModelConfig(text.replace(at, from.size(), to), "cfg").status();
+}
+
 TEST(FeaturesTest, LayoutHoldsRelativePositionsAndRelativeHeadings) {
   auto f = LowDimFeatures(Obs(), 2);
   ASSERT_TRUE(f.ok()) << f.status();
@@ -157,12 +168,9 @@ TEST(FeaturesTest, ObjectAxesRoundTripAndMustBeABoolean) {
   ASSERT_TRUE(back.ok()) << back.status();
   EXPECT_TRUE(back->object_axes);
   EXPECT_EQ(back->FeatureDim(), 15 + 16 + 6 + 6);
-  const std::string key = "\"object_axes\": true";
-  const size_t at = text.find(key);
-  ASSERT_NE(at, std::string::npos);
-  auto r = ParseModelConfig(text.replace(at, key.size(), "\"object_axes\": 1"), "cfg");
-  EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument);
-  EXPECT_THAT(std::string(r.status().message()), HasSubstr("object_axes must be true or false"));
+  const absl::Status r = ParseWithReplaced(text, "\"object_axes\": true", "\"object_axes\": 1");
+  EXPECT_EQ(r.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(r.message()), HasSubstr("object_axes must be true or false"));
 }
 
 ModelConfig ConfigWithNorm(const std::string& head, double near_field_m) {
@@ -251,12 +259,9 @@ TEST(FeaturesTest, StillStepsCapRoundTripsAndIsRangeChecked) {
   ASSERT_TRUE(back.ok()) << back.status();
   EXPECT_EQ(back->still_cap_steps, 10);
   EXPECT_EQ(back->FeatureDim(), 15 + 16 + 1);
-  const std::string key = "\"still_cap_steps\": 10";
-  const size_t at = text.find(key);
-  ASSERT_NE(at, std::string::npos);
-  auto r = ParseModelConfig(text.replace(at, key.size(), "\"still_cap_steps\": -2"), "cfg");
-  EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument);
-  EXPECT_THAT(std::string(r.status().message()), HasSubstr("still_cap_steps must be an integer in [0, 1000]"));
+  const absl::Status r = ParseWithReplaced(text, "\"still_cap_steps\": 10", "\"still_cap_steps\": -2");
+  EXPECT_EQ(r.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(r.message()), HasSubstr("still_cap_steps must be an integer in [0, 1000]"));
   // Configs written before the option read as without it.
   EXPECT_EQ(ParseModelConfig(ModelConfigToJson(ConfigWithNorm("regression", 0)), "cfg")->still_cap_steps, 0);
 }
