@@ -229,9 +229,9 @@ absl::StatusOr<std::vector<float>> LowDimFeatures(const std::map<std::string, st
 std::vector<int> StillStepsOfTrajectory(const std::vector<std::array<double, 3>>& p) {
   std::vector<int> n(p.size(), 0);
   for (size_t t = 1; t < p.size(); ++t) {
-    const double d = std::sqrt((p[t][0] - p[t - 1][0]) * (p[t][0] - p[t - 1][0]) + (p[t][1] - p[t - 1][1]) * (p[t][1] - p[t - 1][1]) +
-                               (p[t][2] - p[t - 1][2]) * (p[t][2] - p[t - 1][2]));
-    n[t] = sim::NextStillSteps(n[t - 1], d);
+    // The same arithmetic as the simulator's (an Eigen norm of the step's displacement).
+    const Eigen::Vector3d step_m = Eigen::Vector3d(p[t].data()) - Eigen::Vector3d(p[t - 1].data());
+    n[t] = sim::NextStillSteps(n[t - 1], step_m.norm());
   }
   return n;
 }

@@ -82,9 +82,9 @@ absl::Status LoadData(const TrainOptions& o, const ModelConfig& config, Data* d)
       s.demos++;
       const int64_t start = static_cast<int64_t>(s.mask.size());
       const int64_t n = static_cast<int64_t>(rec->actions.size());
-      // The held-still count, from the recorded hand positions by the simulator's rule (data
-      // recorded before the key existed lacks it; where it has it, the two agree).
-      std::vector<int> still;
+      // The held-still count, from the recorded hand positions by the simulator's rule, put in
+      // each observation (data recorded before the key existed lacks it; where it has it, the
+      // two agree).
       if (config.still_cap_steps > 0) {
         std::vector<std::array<double, 3>> eef_pos_m;
         for (int64_t t = 0; t < n; ++t) {
@@ -94,16 +94,11 @@ absl::Status LoadData(const TrainOptions& o, const ModelConfig& config, Data* d)
           }
           eef_pos_m.push_back({it->second[0], it->second[1], it->second[2]});
         }
-        still = StillStepsOfTrajectory(eef_pos_m);
+        const std::vector<int> still = StillStepsOfTrajectory(eef_pos_m);
+        for (int64_t t = 0; t < n; ++t) rec->observations[t].low_dim[sim::kStillStepsKey] = {static_cast<double>(still[t])};
       }
       for (int64_t t = 0; t < n; ++t) {
-        const sim::Observation& recorded = rec->observations[t];
-        sim::Observation with_still;
-        if (!still.empty()) {
-          with_still.low_dim = recorded.low_dim;
-          with_still.low_dim[sim::kStillStepsKey] = {static_cast<double>(still[t])};
-        }
-        const sim::Observation& obs = still.empty() ? recorded : with_still;
+        const sim::Observation& obs = rec->observations[t];
         auto f = config.obs_mode == "rgb" ? ProprioFeatures(obs.low_dim)
                                           : LowDimFeatures(obs.low_dim, config.max_objects, config.near_field_m,
                                                            config.object_axes, config.still_cap_steps);

@@ -1,5 +1,4 @@
 #include "core/sim/env.h"
-#include "core/sim/still.h"
 
 #include "core/common/status_macros.h"
 
@@ -20,6 +19,7 @@
 #include "core/sim/model_builder.h"
 #include "core/sim/osc.h"
 #include "core/sim/renderer.h"
+#include "core/sim/still.h"
 #include "core/sim/task_logic.h"
 
 namespace flare::sim {
