@@ -24,16 +24,15 @@ std::vector<Phase> StackPlan(const TaskSpec& spec, const Style& style) {
     return [obj](const Env& env) { return GraspAboutBoxAxes(env, obj); };
   };
   const double top = kTableTop_m;
-  LowerStyle lower = kStackLower;
-  lower.settle_before_release = spec.expert_settle_before_release;
-  LowerStyle settle_only;
-  settle_only.settle_before_release = spec.expert_settle_before_release;
+  // Cube A is lowered by kStackLower, cube C by the default; both settle first when the task asks.
+  LowerStyle lower_a = kStackLower, lower_c;
+  lower_a.settle_before_release = lower_c.settle_before_release = spec.expert_settle_before_release;
   AddPick(plan, "cubeA", 0.0, top + 0.16, st, box_grasp("cubeA"));
   AddPlace(plan, "cubeA",
            [](const Env& env) {
              return PlaceGoal{env.ObjectPose_W("cubeB").p + Eigen::Vector3d(0, 0, 0.025 + 0.02 + 0.004), 0.0};
            },
-           0.04, st, 0.003, lower);
+           0.04, st, 0.003, lower_a);
   // Cube A must rest on B before the next step; otherwise pick it again.
   AddVerify(plan, "approach_cubeA", [](const Env& env) {
     const Pose A = env.ObjectPose_W("cubeA"), B = env.ObjectPose_W("cubeB");
@@ -45,7 +44,7 @@ std::vector<Phase> StackPlan(const TaskSpec& spec, const Style& style) {
              [](const Env& env) {
                return PlaceGoal{env.ObjectPose_W("cubeA").p + Eigen::Vector3d(0, 0, 0.02 + 0.02 + 0.004), 0.0};
              },
-             0.04, st, 0.003, settle_only);
+             0.04, st, 0.003, lower_c);
   }
   plan.push_back({"retreat_up", [](const Env& env) {
                     Pose X = env.EefPose_W();
