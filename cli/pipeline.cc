@@ -3,6 +3,7 @@
 //   source          flare demos          the task's source demos            DIR/source.hdf5
 //   retry-data      flare augment        perturbation & bridging to N       DIR/retry.hdf5
 //   retry-adapter   flare train          the task adapter on the backbone   DIR/model/adapters/T
+//                                        (with --replay_data, on those demos too)
 //   mine            flare mine           rollouts kept, failures analysed   DIR/mine
 //   assets          flare reset-assets   failure assets per reset skill     DIR/reset/assets
 //   reset-demos     flare reset-demos    scripted reset demos per skill     DIR/reset_src_S.hdf5
@@ -103,6 +104,9 @@ struct Pipeline {
   int until = kNumStages - 1;  // the last stage to run
   bool own_action_norm = false;
   bool held_object_tracking = false;  // the retry data's insertion follows the held object (coffee's recipe)
+  // Demos the task adapter trains on beside the retry data, comma-separated (for example the
+  // backbone's own demos of the task, so the adapter keeps what the backbone does well; empty: none).
+  std::string replay_data;
   // done_weight: stages finished, run now or earlier (the bar); ran_weight and ran_seconds: those
   // run by this invocation (the ETA's rate).
   double t0 = 0, done_weight = 0, ran_weight = 0, ran_seconds = 0, total_weight = 0;
@@ -139,7 +143,7 @@ struct Pipeline {
         return {c};
       }
       case 2: {
-        auto c = train(P("retry.hdf5"), task);
+        auto c = train(replay_data.empty() ? P("retry.hdf5") : P("retry.hdf5") + "," + replay_data, task);
         c.push_back("--no_resume");
         return {c};
       }
@@ -316,7 +320,7 @@ int RunPipeline(const std::vector<std::string>& argv) {
   auto args = ParseArgs(argv,
                         {"task", "out", "backbone", "src", "n_source", "n", "steps", "batch", "lr", "lr_schedule",
                          "perturb_prob", "mine", "reset_demos", "synthetic", "trials", "skill_trials", "workers",
-                         "from", "until", "skills"},
+                         "from", "until", "skills", "replay_data"},
                         {"own_action_norm", "held_object_tracking"});
   if (!args.ok()) return Fail(args.status());
   if (!args->Has("task") || !args->Has("out")) {
@@ -362,6 +366,10 @@ int RunPipeline(const std::vector<std::string>& argv) {
     return Fail(absl::NotFoundError(absl::StrCat("no backbone at ", p.backbone, " (policy_config.json missing)")));
   }
   if (args->Has("src") && !fs::exists(p.source)) return Fail(absl::NotFoundError(absl::StrCat("--src ", p.source, ": no such file")));
+  for (absl::string_view r : absl::StrSplit(args->Get("replay_data"), ',', absl::SkipEmpty())) {
+    if (!fs::exists(std::string(r))) return Fail(absl::NotFoundError(absl::StrCat("--replay_data ", r, ": no such file")));
+    absl::StrAppend(&p.replay_data, p.replay_data.empty() ? "" : ",", r);
+  }
   auto spec = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), p.task);
   if (!spec.ok()) return Fail(spec.status());
   p.spec = *std::move(spec);
@@ -385,7 +393,7 @@ const CommandRegistrar kReg(
     "pipeline --task T --out DIR [--backbone models/vla_lowdim] [--src SRC.hdf5] [--n 500] [--steps 6000]\n"
     "          [--mine 200] [--reset_demos 20] [--synthetic 30] [--trials 50] [--skill_trials 50] [--workers W]\n"
     "          [--perturb_prob P] [--held_object_tracking] [--skills S1,S2] [--own_action_norm] [--from STAGE]\n"
-    "          [--until STAGE]\n"
+    "          [--until STAGE] [--replay_data A.hdf5[,B.hdf5]]\n"
     "          FLARE end to end from the task's source demos: retry data and adapter, failure mining,\n"
     "          assets, reset demos, reset data and adapters, each skill alone, the closed loop",
     &RunPipeline);

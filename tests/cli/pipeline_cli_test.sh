@@ -61,6 +61,15 @@ test -e "$out/u/retry.hdf5" && test ! -e "$out/u/stages/retry-adapter.json"
 grep -q -- '--overwrite --held-object-tracking"' "$out/u/stages/retry-data.json"
 if grep -q -- '--held-object-tracking' "$out/p/stages/retry-data.json"; then echo 'tracking without the flag' >&2; exit 1; fi
 
+# --replay_data: the task adapter trains on the retry data and on those demos too.
+"$flare" pipeline "${small[@]}" --out "$out/r" --until retry-adapter --replay_data "$out/p/source.hdf5" > /dev/null 2> "$out/run5.err"
+/usr/bin/python3 - "$out/r/model/adapters/stack_three_d0/training_log.json" "$out/r/retry.hdf5" "$out/p/source.hdf5" <<'PY'
+import json, sys
+data = json.load(open(sys.argv[1]))["data"]
+assert data == [sys.argv[2], sys.argv[3]], data
+PY
+if grep -q -- 'source.hdf5' "$out/p/stages/retry-adapter.json"; then echo 'replay data without the flag' >&2; exit 1; fi
+
 # Bad options.
 set +e
 "$flare" pipeline "${small[@]}" --out "$out/bad" --from polishing 2> "$out/err1.txt"; rc1=$?
@@ -68,11 +77,13 @@ set +e
 "$flare" pipeline --task stack_three_d0 --out "$out/bad" --backbone "$out/nowhere" 2> "$out/err3.txt"; rc3=$?
 "$flare" pipeline "${small[@]}" --out "$out/bad" --n 0 2> "$out/err4.txt"; rc4=$?
 "$flare" pipeline "${small[@]}" --out "$out/bad" --until the-end 2> "$out/err5.txt"; rc5=$?
+"$flare" pipeline "${small[@]}" --out "$out/bad" --replay_data "$out/nowhere.hdf5" 2> "$out/err6.txt"; rc6=$?
 set -e
 test "$rc1" -eq 1 && grep -q "no stage 'polishing'" "$out/err1.txt"
 test "$rc2" -eq 1 && grep -q "stack_three_d0 has no reset skill 'lid'" "$out/err2.txt"
 test "$rc3" -eq 1 && grep -q "no backbone at" "$out/err3.txt"
 test "$rc4" -eq 1 && grep -q -- "--n must be >= 1, got 0" "$out/err4.txt"
 test "$rc5" -eq 1 && grep -q -- "--until: no stage 'the-end'" "$out/err5.txt"
+test "$rc6" -eq 1 && grep -q -- "--replay_data $out/nowhere.hdf5: no such file" "$out/err6.txt"
 test ! -e "$out/bad/stages"
 echo "pipeline cli ok"
