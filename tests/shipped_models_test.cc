@@ -26,6 +26,43 @@ const AdapterInfo* Find(const std::vector<AdapterInfo>& list, const std::string&
   return it == list.end() ? nullptr : &*it;
 }
 
+// models/vla_lowdim, the default set (README, scripts/run.sh, docker-compose): a task adapter and a
+// base adapter for each of the three default tasks, and the two reset skills the closed loop uses.
+TEST(ShippedModels, TheDefaultSetHasEveryDefaultTasksAdaptersAndBothResetSkills) {
+  auto policy = LoadShipped("vla_lowdim");
+  ASSERT_NE(policy, nullptr);
+  const auto list = policy->ListAdapters();
+  ASSERT_EQ(list.size(), 8u);
+  for (const char* id : {"stack_d0", "stack_d0_noperturb", "stack_three_d0", "stack_three_d0_noperturb", "coffee_d0",
+                         "coffee_d0_noperturb"}) {
+    const AdapterInfo* a = Find(list, id);
+    ASSERT_NE(a, nullptr) << id;
+    EXPECT_EQ(a->reset_object, "") << id;
+  }
+  const AdapterInfo* cube = Find(list, "stack_three_d0_reset_cubeC");
+  const AdapterInfo* lid = Find(list, "coffee_d0_reset_coffee_machine_lid");
+  ASSERT_NE(cube, nullptr);
+  ASSERT_NE(lid, nullptr);
+  EXPECT_EQ(cube->reset_object, "cubeC");
+  EXPECT_EQ(lid->reset_object, "coffee_machine_lid");
+}
+
+// Its stack_d0 retry adapter succeeds about nine times in ten under `flare rollout`
+// (docs/results.md); on these four seeds at least three times.
+TEST(ShippedModels, TheDefaultSetsStackAdapterStillDoesTheTask) {
+  auto policy = LoadShipped("vla_lowdim");
+  ASSERT_NE(policy, nullptr);
+  auto spec = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), "stack_d0");
+  ASSERT_TRUE(spec.ok()) << spec.status();
+  RolloutOptions o;
+  o.adapter_id = "stack_d0";
+  o.n = 4;
+  o.workers = 2;
+  auto report = RunRollouts(policy.get(), *spec, o);
+  ASSERT_TRUE(report.ok()) << report.status();
+  EXPECT_GE(report->successes, 3);
+}
+
 // models/vla_lowdim_pod: the backbone pre-trained with the pod reset demos and the objects' tilt
 // (docs/reset.md, session 10), its coffee_d0 retry and base adapters and the learned pod reset skill.
 TEST(ShippedModels, ThePodSetHasTiltFeaturesTheCoffeeAdaptersAndThePodSkill) {
