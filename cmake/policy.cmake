@@ -40,6 +40,13 @@ target_link_libraries(flare-policy PRIVATE flare_policy_service flare_server_fla
 flare_test(policy_service_test flare_policy_service)
 add_executable(flare_policy_bench services/policy/policy_bench.cc)
 target_link_libraries(flare_policy_bench PRIVATE flare_policy_service absl::flags absl::flags_parse)
+# The benchmark runs on each shipped model set (a model whose observation the bench's sample request
+# lacks fails it, rather than timing an error path); tiny sizes, the figures are not checked.
+foreach(set vla_lowdim vla_lowdim_pod)
+  add_test(NAME policy_bench_${set}_test
+    COMMAND $<TARGET_FILE:flare_policy_bench> --model ${CMAKE_SOURCE_DIR}/models/${set} --requests 20 --seconds 0.2)
+  set_tests_properties(policy_bench_${set}_test PROPERTIES PASS_REGULAR_EXPRESSION "throughput ratio 4 adapters / 1 adapter")
+endforeach()
 add_test(NAME policy_server_py_test
   COMMAND /usr/bin/python3 -m pytest -q ${CMAKE_SOURCE_DIR}/tests/python/test_policy_server.py
   WORKING_DIRECTORY ${CMAKE_BINARY_DIR})

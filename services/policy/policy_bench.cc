@@ -35,6 +35,9 @@ using flare::policy::Policy;
 
 using ::flare::NowS;
 
+// Set from the loaded model: a model trained with --still_cap_steps reads the hand's held-still count.
+bool g_send_still_steps = false;
+
 InferRequest SampleRequest(const std::string& adapter, int i) {
   InferRequest r;
   r.adapter_id = adapter;
@@ -43,6 +46,7 @@ InferRequest SampleRequest(const std::string& adapter, int i) {
   r.low_dim["robot0_eef_quat"] = {1, 0, 0, 0};
   r.low_dim["robot0_gripper_qpos"] = {0.02, -0.02};
   r.low_dim["object"] = {0.0, 0.1, 0.82, 0, 0, 0, 1, 0.1, -0.1, 0.82, 0, 0, 0, 1};
+  if (g_send_still_steps) r.low_dim["robot0_eef_still_steps"] = {static_cast<double>(i % 5)};
   return r;
 }
 
@@ -80,7 +84,16 @@ int main(int argc, char** argv) {
   std::printf("model %s, %zu adapters loaded, chunk %d, hidden %d\n", model.c_str(), policy.ListAdapters().size(),
               policy.config().chunk, policy.config().hidden);
 
-  // In-process latency: same adapter every time, then alternating adapters.
+  // In-process latency: same adapter every time, then alternating adapters. A request the model
+  // refuses would time an error path, so the warm-up checks every kind of request first.
+  g_send_still_steps = policy.config().still_cap_steps > 0;
+  for (const std::string& id : {adapters[0], adapters[1], std::string(flare::policy::kBaseAdapterId)}) {
+    auto r = policy.Infer(SampleRequest(id, 0));
+    if (!r.ok()) {
+      std::fprintf(stderr, "the sample request fails on adapter %s: %s\n", id.c_str(), r.status().ToString().c_str());
+      return 1;
+    }
+  }
   for (int i = 0; i < 50; ++i) (void)policy.Infer(SampleRequest(adapters[0], i));
   std::vector<double> same, alternating, merged_t, base_t;
   for (int i = 0; i < n; ++i) {
