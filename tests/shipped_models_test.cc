@@ -26,6 +26,23 @@ const AdapterInfo* Find(const std::vector<AdapterInfo>& list, const std::string&
   return it == list.end() ? nullptr : &*it;
 }
 
+// Successes of a shipped set's adapter on one task over the first four rollout seeds (-1 when it
+// cannot run: the failure is reported).
+int SuccessesOnFourSeeds(const std::string& set, const std::string& task, const std::string& adapter) {
+  auto policy = LoadShipped(set);
+  if (policy == nullptr) return -1;
+  auto spec = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), task);
+  EXPECT_TRUE(spec.ok()) << spec.status();
+  if (!spec.ok()) return -1;
+  RolloutOptions o;
+  o.adapter_id = adapter;
+  o.n = 4;
+  o.workers = 2;
+  auto report = RunRollouts(policy.get(), *spec, o);
+  EXPECT_TRUE(report.ok()) << report.status();
+  return report.ok() ? report->successes : -1;
+}
+
 // models/vla_lowdim, the default set (README, scripts/run.sh, docker-compose): a task adapter and a
 // base adapter for each of the three default tasks, and the two reset skills the closed loop uses.
 TEST(ShippedModels, TheDefaultSetHasEveryDefaultTasksAdaptersAndBothResetSkills) {
@@ -50,17 +67,7 @@ TEST(ShippedModels, TheDefaultSetHasEveryDefaultTasksAdaptersAndBothResetSkills)
 // Its stack_d0 retry adapter succeeds about nine times in ten under `flare rollout`
 // (docs/results.md); on these four seeds at least three times.
 TEST(ShippedModels, TheDefaultSetsStackAdapterStillDoesTheTask) {
-  auto policy = LoadShipped("vla_lowdim");
-  ASSERT_NE(policy, nullptr);
-  auto spec = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), "stack_d0");
-  ASSERT_TRUE(spec.ok()) << spec.status();
-  RolloutOptions o;
-  o.adapter_id = "stack_d0";
-  o.n = 4;
-  o.workers = 2;
-  auto report = RunRollouts(policy.get(), *spec, o);
-  ASSERT_TRUE(report.ok()) << report.status();
-  EXPECT_GE(report->successes, 3);
+  EXPECT_GE(SuccessesOnFourSeeds("vla_lowdim", "stack_d0", "stack_d0"), 3);
 }
 
 // models/vla_lowdim_pod: the backbone pre-trained with the pod reset demos and the objects' tilt
@@ -110,17 +117,7 @@ TEST(ShippedModels, ThePodSkillActsOnAToppledPod) {
 // Its coffee_d0 retry adapter succeeds 71/100 under `flare rollout` (docs/reset.md); on these
 // four seeds it succeeds at least twice (3 of 4 when this test was written).
 TEST(ShippedModels, ThePodSetsCoffeeAdapterStillDoesTheTask) {
-  auto policy = LoadShipped("vla_lowdim_pod");
-  ASSERT_NE(policy, nullptr);
-  auto spec = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), "coffee_d0");
-  ASSERT_TRUE(spec.ok()) << spec.status();
-  RolloutOptions o;
-  o.adapter_id = "coffee_d0";
-  o.n = 4;
-  o.workers = 2;
-  auto report = RunRollouts(policy.get(), *spec, o);
-  ASSERT_TRUE(report.ok()) << report.status();
-  EXPECT_GE(report->successes, 2);
+  EXPECT_GE(SuccessesOnFourSeeds("vla_lowdim_pod", "coffee_d0", "coffee_d0"), 2);
 }
 
 }  // namespace
