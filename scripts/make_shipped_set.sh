@@ -63,6 +63,8 @@ queue_a > "$OUT/adapters_a.log" 2>&1 &
 a=$!
 queue_b > "$OUT/adapters_b.log" 2>&1 &
 b=$!
-wait $a
-wait $b
+status=0
+wait $a || status=1
+wait $b || status=1  # both queues finish before a failure is reported
+if [ "$status" != 0 ]; then echo "make_shipped_set: an adapter failed; see $OUT/adapters_a.log, $OUT/adapters_b.log" >&2; exit 1; fi
 echo "== $(date +%T) done: $OUT (logs $OUT/adapters_a.log, $OUT/adapters_b.log)"

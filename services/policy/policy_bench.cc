@@ -19,6 +19,7 @@
 #include "core/common/stats.h"
 #include "core/policy/batcher.h"
 #include "core/policy/policy.h"
+#include "core/sim/still.h"
 #include "services/common/metrics.h"
 #include "services/policy/policy_service.h"
 
@@ -46,7 +47,7 @@ InferRequest SampleRequest(const std::string& adapter, int i) {
   r.low_dim["robot0_eef_quat"] = {1, 0, 0, 0};
   r.low_dim["robot0_gripper_qpos"] = {0.02, -0.02};
   r.low_dim["object"] = {0.0, 0.1, 0.82, 0, 0, 0, 1, 0.1, -0.1, 0.82, 0, 0, 0, 1};
-  if (g_send_still_steps) r.low_dim["robot0_eef_still_steps"] = {static_cast<double>(i % 5)};
+  if (g_send_still_steps) r.low_dim[flare::sim::kStillStepsKey] = {static_cast<double>(i % 5)};
   return r;
 }
 
