@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "core/sim/types.h"
 
 namespace flare::cli {
 
@@ -39,6 +40,13 @@ struct CommandRegistrar {
     CommandTable().push_back({std::move(name), std::move(usage), fn});
   }
 };
+
+// A --fault value, kind:step[:object[:magnitude]] (kind displace, topple, drop or push_arm; object
+// "-" for none; magnitude in metres), e.g. push_arm:60:-:0.15 or topple:80:coffee_pod, as the
+// control step it is injected at and the fault; INVALID_ARGUMENT naming the bad part.
+absl::StatusOr<std::pair<int, sim::Fault>> ParseFaultFlag(const std::string& text);
+// A comma-separated --fault list.
+absl::StatusOr<std::vector<std::pair<int, sim::Fault>>> ParseFaultList(const std::string& text);
 
 int RunTasks(const std::vector<std::string>& argv);
 int RunDemos(const std::vector<std::string>& argv);

@@ -33,29 +33,6 @@ std::vector<std::string> SplitList(const std::string& s) {
   return out;
 }
 
-// kind:step[:object[:magnitude]], e.g. push_arm:60:-:0.15 or topple:80:coffee_pod
-absl::StatusOr<orch::ScheduledFault> ParseFault(const std::string& text) {
-  std::vector<std::string> f = absl::StrSplit(text, ':');
-  if (f.size() < 2 || f.size() > 4) {
-    return absl::InvalidArgumentError(absl::StrCat("--fault '", text, "': expected kind:step[:object[:magnitude_m]]"));
-  }
-  orch::ScheduledFault out;
-  if (f[0] == "displace") out.fault.kind = sim::FaultKind::kDisplaceObject;
-  else if (f[0] == "topple") out.fault.kind = sim::FaultKind::kToppleObject;
-  else if (f[0] == "drop") out.fault.kind = sim::FaultKind::kDropObject;
-  else if (f[0] == "push_arm") out.fault.kind = sim::FaultKind::kPushArm;
-  else return absl::InvalidArgumentError(absl::StrCat("--fault '", text, "': unknown kind '", f[0],
-                                                      "' (displace, topple, drop, push_arm)"));
-  if (!absl::SimpleAtoi(f[1], &out.step) || out.step < 0) {
-    return absl::InvalidArgumentError(absl::StrCat("--fault '", text, "': step must be an integer >= 0"));
-  }
-  if (f.size() > 2 && f[2] != "-") out.fault.object = f[2];
-  if (f.size() > 3 && (!absl::SimpleAtod(f[3], &out.fault.magnitude) || !(out.fault.magnitude >= 0))) {
-    return absl::InvalidArgumentError(absl::StrCat("--fault '", text, "': magnitude must be a number >= 0"));
-  }
-  return out;
-}
-
 int RunEval(const std::vector<std::string>& argv) {
   auto args = ParseArgs(argv,
                         {"tasks", "methods", "trials", "sim", "policy", "arbiter", "arbiter-backend", "models", "out",
@@ -99,11 +76,9 @@ int RunEval(const std::vector<std::string>& argv) {
   if (!timing.ok()) return Fail(timing.status());
   spec.runner.monitor_timing = *timing;
   if (args->Has("fault")) {
-    for (const std::string& f : SplitList(args->Get("fault"))) {
-      absl::StatusOr<orch::ScheduledFault> sf = ParseFault(f);
-      if (!sf.ok()) return Fail(sf.status());
-      spec.faults.push_back(*sf);
-    }
+    auto faults = ParseFaultList(args->Get("fault"));
+    if (!faults.ok()) return Fail(faults.status());
+    for (const auto& [step, fault] : *faults) spec.faults.push_back({step, fault});
   }
   const std::string out_dir = args->Get("out", "out/eval");
   spec.evaluation_id = args->Get("id", "default");

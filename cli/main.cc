@@ -5,6 +5,7 @@
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
 #include "cli/cli.h"
 
 namespace flare::cli {
@@ -53,6 +54,39 @@ absl::StatusOr<Args> ParseArgs(const std::vector<std::string>& argv, const std::
     }
   }
   return a;
+}
+
+absl::StatusOr<std::pair<int, sim::Fault>> ParseFaultFlag(const std::string& text) {
+  std::vector<std::string> f = absl::StrSplit(text, ':');
+  if (f.size() < 2 || f.size() > 4) {
+    return absl::InvalidArgumentError(absl::StrCat("--fault '", text, "': expected kind:step[:object[:magnitude_m]]"));
+  }
+  std::pair<int, sim::Fault> out;
+  sim::Fault& fault = out.second;
+  if (f[0] == "displace") fault.kind = sim::FaultKind::kDisplaceObject;
+  else if (f[0] == "topple") fault.kind = sim::FaultKind::kToppleObject;
+  else if (f[0] == "drop") fault.kind = sim::FaultKind::kDropObject;
+  else if (f[0] == "push_arm") fault.kind = sim::FaultKind::kPushArm;
+  else return absl::InvalidArgumentError(absl::StrCat("--fault '", text, "': unknown kind '", f[0],
+                                                      "' (displace, topple, drop, push_arm)"));
+  if (!absl::SimpleAtoi(f[1], &out.first) || out.first < 0) {
+    return absl::InvalidArgumentError(absl::StrCat("--fault '", text, "': step must be an integer >= 0"));
+  }
+  if (f.size() > 2 && f[2] != "-") fault.object = f[2];
+  if (f.size() > 3 && (!absl::SimpleAtod(f[3], &fault.magnitude) || !(fault.magnitude >= 0))) {
+    return absl::InvalidArgumentError(absl::StrCat("--fault '", text, "': magnitude must be a number >= 0"));
+  }
+  return out;
+}
+
+absl::StatusOr<std::vector<std::pair<int, sim::Fault>>> ParseFaultList(const std::string& text) {
+  std::vector<std::pair<int, sim::Fault>> out;
+  for (absl::string_view part : absl::StrSplit(text, ',', absl::SkipEmpty())) {
+    auto f = ParseFaultFlag(std::string(part));
+    if (!f.ok()) return f.status();
+    out.push_back(*f);
+  }
+  return out;
 }
 
 std::vector<Command>& CommandTable() {

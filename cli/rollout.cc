@@ -14,7 +14,7 @@ namespace flare::cli {
 namespace {
 
 int RunRollout(const std::vector<std::string>& argv) {
-  auto args = ParseArgs(argv, {"task", "model", "adapter", "n", "video", "video_count", "seed", "exec", "workers", "threads", "trace", "ensemble", "reset_skill", "assets", "trace_count", "from_failures"}, {"home_arm"});
+  auto args = ParseArgs(argv, {"task", "model", "adapter", "n", "video", "video_count", "seed", "exec", "workers", "threads", "trace", "ensemble", "reset_skill", "assets", "trace_count", "from_failures", "fault"}, {"home_arm"});
   auto fail = [](const absl::Status& s) {
     std::fprintf(stderr, "flare rollout: %s\n", s.ToString().c_str());
     return 1;
@@ -86,6 +86,11 @@ int RunRollout(const std::vector<std::string>& argv) {
   auto trace_count = args->GetInt("trace_count", ro.trace_count);
   if (!trace_count.ok()) return fail(trace_count.status());
   ro.trace_count = *trace_count;
+  if (args->Has("fault")) {
+    auto faults = ParseFaultList(args->Get("fault"));
+    if (!faults.ok()) return fail(faults.status());
+    ro.faults = *std::move(faults);
+  }
   auto ensemble = args->GetDouble("ensemble", -1);
   if (!ensemble.ok()) return fail(ensemble.status());
   ro.ensemble_m = *ensemble;
@@ -106,7 +111,7 @@ int RunRollout(const std::vector<std::string>& argv) {
 }
 
 const CommandRegistrar kReg("rollout",
-                            "rollout --task T --model DIR [--adapter NAME] [--n 50] [--video DIR] [--trace DIR --trace_count N] [--exec K] [--ensemble M] [--reset_skill S --assets DIR] [--from_failures MINE_DIR [--home_arm]] [--workers W]\n"
+                            "rollout --task T --model DIR [--adapter NAME] [--n 50] [--video DIR] [--trace DIR --trace_count N] [--exec K] [--ensemble M] [--reset_skill S --assets DIR] [--from_failures MINE_DIR [--home_arm]] [--fault KIND:STEP[:OBJECT[:M]]] [--workers W]\n"
                             "                                 run a policy adapter in-process on the simulator; success rate with its Wilson interval",
                             &RunRollout);
 

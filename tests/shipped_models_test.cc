@@ -1,10 +1,15 @@
 // The model sets kept in the repository (models/) load as they are and do their job on the
 // simulator of this checkout: a change to the observation layout, the features or the task that
 // breaks a shipped model fails here rather than in a user's evaluation.
+#include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <array>
 #include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
 
 #include "core/common/paths.h"
 #include "core/policy/policy.h"
@@ -68,6 +73,78 @@ TEST(ShippedModels, TheDefaultSetHasEveryDefaultTasksAdaptersAndBothResetSkills)
 // (docs/results.md); on these four seeds at least three times.
 TEST(ShippedModels, TheDefaultSetsStackAdapterStillDoesTheTask) {
   EXPECT_GE(SuccessesOnFourSeeds("vla_lowdim", "stack_d0", "stack_d0"), 3);
+}
+
+// The hand's position at each traced step of a one-episode rollout of the default set's stack_d0
+// adapter (seed 100000), with the given faults.
+std::vector<std::array<double, 3>> TracedHand(const std::string& dir, std::vector<std::pair<int, sim::Fault>> faults) {
+  std::vector<std::array<double, 3>> out;
+  auto policy = LoadShipped("vla_lowdim");
+  auto spec = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), "stack_d0");
+  if (policy == nullptr || !spec.ok()) return out;
+  spec->horizon_steps = 12;
+  RolloutOptions o;
+  o.adapter_id = "stack_d0";
+  o.n = 1;
+  o.trace_dir = dir;
+  o.trace_count = 1;
+  o.faults = std::move(faults);
+  auto report = RunRollouts(policy.get(), *spec, o);
+  EXPECT_TRUE(report.ok()) << report.status();
+  std::ifstream in(dir + "/stack_d0_stack_d0_seed100000.csv");
+  std::string line;
+  std::getline(in, line);
+  std::vector<std::string> header;
+  std::stringstream hs(line);
+  for (std::string c; std::getline(hs, c, ',');) header.push_back(c);
+  const auto col = std::find(header.begin(), header.end(), "robot0_eef_pos_0") - header.begin();
+  while (std::getline(in, line)) {
+    std::vector<double> v;
+    std::stringstream ls(line);
+    for (std::string c; std::getline(ls, c, ',');) v.push_back(std::stod(c));
+    out.push_back({v[col], v[col + 1], v[col + 2]});
+  }
+  return out;
+}
+
+double Distance(const std::array<double, 3>& a, const std::array<double, 3>& b) {
+  return std::hypot(a[0] - b[0], a[1] - b[1], a[2] - b[2]);
+}
+
+// `flare rollout --fault`: a push of 0.1 m at step 5 moves the hand about that far between the
+// observations of steps 4 and 5, where the same episode without it moves a few centimetres at most.
+TEST(ShippedModels, ARolloutInjectsItsFaultAtItsStep) {
+  const std::string dir = ::testing::TempDir() + "/rollout_fault";
+  std::filesystem::remove_all(dir);
+  sim::Fault push;
+  push.kind = sim::FaultKind::kPushArm;
+  push.magnitude = 0.1;
+  const auto pushed = TracedHand(dir + "/pushed", {{5, push}});
+  const auto clean = TracedHand(dir + "/clean", {});
+  ASSERT_EQ(pushed.size(), 12u);
+  ASSERT_EQ(clean.size(), 12u);
+  EXPECT_LT(Distance(clean[4], clean[5]), 0.03);
+  EXPECT_GT(Distance(pushed[4], pushed[5]), 0.07);
+  EXPECT_EQ(Distance(pushed[3], clean[3]), 0.0);  // nothing differs before the fault
+}
+
+TEST(ShippedModels, ARolloutRejectsANegativeFaultStepAndAnUnknownObject) {
+  auto policy = LoadShipped("vla_lowdim");
+  ASSERT_NE(policy, nullptr);
+  auto spec = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), "stack_d0");
+  ASSERT_TRUE(spec.ok()) << spec.status();
+  RolloutOptions o;
+  o.adapter_id = "stack_d0";
+  o.n = 1;
+  sim::Fault topple;
+  topple.kind = sim::FaultKind::kToppleObject;
+  topple.object = "teapot";
+  o.faults = {{-1, topple}};
+  EXPECT_EQ(RunRollouts(policy.get(), *spec, o).status().code(), absl::StatusCode::kInvalidArgument);
+  o.faults = {{0, topple}};
+  auto r = RunRollouts(policy.get(), *spec, o);
+  EXPECT_EQ(r.status().code(), absl::StatusCode::kNotFound);
+  EXPECT_THAT(std::string(r.status().message()), ::testing::HasSubstr("unknown object 'teapot'"));
 }
 
 // models/vla_lowdim_pod: the backbone pre-trained with the pod reset demos and the objects' tilt

@@ -77,6 +77,9 @@ void PolicyRunner::Reset() {
 
 absl::StatusOr<RolloutReport> RunRollouts(Policy* policy, const sim::TaskSpec& spec, const RolloutOptions& o) {
   if (o.n < 1) return absl::InvalidArgumentError("n must be at least 1");
+  for (const auto& [fault_step, fault] : o.faults) {
+    if (fault_step < 0) return absl::InvalidArgumentError(absl::StrCat("fault step ", fault_step, " is negative"));
+  }
   std::string instruction;
   if (o.adapter_id != kBaseAdapterId) {
     auto info = policy->GetAdapter(o.adapter_id);
@@ -123,6 +126,13 @@ absl::StatusOr<RolloutReport> RunRollouts(Policy* policy, const sim::TaskSpec& s
         trace.open(absl::StrFormat("%s/%s_%s_seed%llu.csv", o.trace_dir, spec.id, o.adapter_id, (unsigned long long)seed));
       }
       for (int t = 0; st.ok() && t < spec.horizon_steps; ++t) {
+        for (const auto& [fault_step, fault] : o.faults) {
+          if (fault_step != t || !st.ok()) continue;
+          sim::Fault f = fault;
+          f.seed = fault.seed ^ (seed * 0x9E3779B97F4A7C15ULL);
+          st = (*env)->InjectFault(f);
+        }
+        if (!st.ok()) break;
         sim::Observation obs = (*env)->Observe(record || rgb);
         if (record) {
           auto tile = data::TileSideBySide(obs.images.at("agentview_image"), obs.images.at("robot0_eye_in_hand_image"));

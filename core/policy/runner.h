@@ -7,6 +7,7 @@
 #include <deque>
 #include <functional>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "absl/status/statusor.h"
@@ -67,6 +68,10 @@ struct RolloutOptions {
   // its home pose (Env::HomeArm), the objects kept.
   std::vector<std::vector<double>> start_states;
   bool home_arm = false;
+  // Faults injected into every episode, each (step, fault) just before that step's observation, as
+  // `flare eval --fault` does; the fault's random direction is drawn from its seed mixed with the
+  // episode's, so each episode gets its own and a rerun the same.
+  std::vector<std::pair<int, sim::Fault>> faults;
   std::function<void(int done, int successes)> on_episode;
 };
 
