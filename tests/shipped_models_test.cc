@@ -97,11 +97,19 @@ std::vector<std::array<double, 3>> TracedHand(const std::string& dir, std::vecto
   std::vector<std::string> header;
   std::stringstream hs(line);
   for (std::string c; std::getline(hs, c, ',');) header.push_back(c);
-  const auto col = std::find(header.begin(), header.end(), "robot0_eef_pos_0") - header.begin();
+  const size_t col = std::find(header.begin(), header.end(), "robot0_eef_pos_0") - header.begin();
+  if (col + 2 >= header.size()) {
+    ADD_FAILURE() << "no robot0_eef_pos columns in the trace of " << dir;
+    return out;
+  }
   while (std::getline(in, line)) {
     std::vector<double> v;
     std::stringstream ls(line);
     for (std::string c; std::getline(ls, c, ',');) v.push_back(std::stod(c));
+    if (v.size() != header.size()) {
+      ADD_FAILURE() << "a trace row of " << v.size() << " values under " << header.size() << " columns";
+      return out;
+    }
     out.push_back({v[col], v[col + 1], v[col + 2]});
   }
   return out;
