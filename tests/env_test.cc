@@ -323,6 +323,24 @@ TEST(EnvTest, PushFaultMovesTheArm) {
   EXPECT_GT((env->EefPose_W().p - before.p).norm(), 0.05);
 }
 
+TEST(EnvTest, AFaultPushesTheSameWayInTheSameEpisodeAndAnotherWayInAnother) {
+  // FaultForEpisode is the one rule by which the farm and `flare rollout` give each episode its
+  // fault: the same (fault, episode seed) is the same push, another episode seed another push.
+  const Fault push{FaultKind::kPushArm, "", 0.1, 7};
+  auto pushed_by = [&](uint64_t episode_seed) {
+    auto env = MakeEnv("stack_d0");
+    EXPECT_TRUE(env->Reset(5).ok());
+    const Eigen::Vector3d before = env->EefPose_W().p;
+    EXPECT_TRUE(env->InjectFault(FaultForEpisode(push, episode_seed)).ok());
+    return Eigen::Vector3d(env->EefPose_W().p - before);
+  };
+  const Eigen::Vector3d a = pushed_by(100000), again = pushed_by(100000), other = pushed_by(100001);
+  EXPECT_LT((a - again).norm(), 1e-9);
+  EXPECT_GT((a - other).norm(), 0.02);
+  EXPECT_EQ(FaultForEpisode(push, 100000).seed, SplitMix64(7 ^ 100000));
+  EXPECT_EQ(FaultForEpisode(push, 100000).kind, FaultKind::kPushArm);
+}
+
 TEST(EnvTest, DropFaultReleasesAHeldObject) {
   auto env = MakeEnv("stack_d0");
   ASSERT_TRUE(env->Reset(2).ok());

@@ -1,5 +1,6 @@
 #include "core/augment/generator.h"
 #include "core/common/clock.h"
+#include "core/common/seed.h"
 
 #include <algorithm>
 #include <chrono>
@@ -23,13 +24,6 @@ namespace {
 constexpr double kDegToRad = M_PI / 180.0;
 
 using ::flare::NowS;
-
-uint64_t SplitMix64(uint64_t x) {
-  x += 0x9E3779B97F4A7C15ULL;
-  x = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9ULL;
-  x = (x ^ (x >> 27)) * 0x94D049BB133111EBULL;
-  return x ^ (x >> 31);
-}
 
 constexpr double kGripperOpen = -1.0;  // the gripper command that opens the fingers (as a drop fault holds it)
 

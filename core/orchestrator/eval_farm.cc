@@ -1,5 +1,6 @@
 #include "core/orchestrator/eval_farm.h"
 #include "core/common/clock.h"
+#include "core/common/seed.h"
 
 #include <atomic>
 #include <chrono>
@@ -19,13 +20,6 @@ namespace flare::orch {
 namespace {
 
 using json = nlohmann::json;
-
-uint64_t SplitMix64(uint64_t x) {
-  x += 0x9E3779B97F4A7C15ULL;
-  x = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9ULL;
-  x = (x ^ (x >> 27)) * 0x94D049BB133111EBULL;
-  return x ^ (x >> 31);
-}
 
 using ::flare::NowS;
 
@@ -249,7 +243,7 @@ absl::StatusOr<FarmStats> RunEvaluation(const EvalSpec& spec, const std::string&
       es.horizon_steps = spec.horizon_steps;
       if (MethodUsesMonitor(job.method)) es.reset_adapter_ids = ad.reset_adapter_ids;
       es.faults = spec.faults;
-      for (ScheduledFault& f : es.faults) f.fault.seed = SplitMix64(f.fault.seed ^ job.seed);
+      for (ScheduledFault& f : es.faults) f.fault = sim::FaultForEpisode(f.fault, job.seed);
 
       EpisodeRow row;
       row.evaluation_id = spec.evaluation_id;

@@ -128,9 +128,7 @@ absl::StatusOr<RolloutReport> RunRollouts(Policy* policy, const sim::TaskSpec& s
       for (int t = 0; st.ok() && t < spec.horizon_steps; ++t) {
         for (const auto& [fault_step, fault] : o.faults) {
           if (fault_step != t || !st.ok()) continue;
-          sim::Fault f = fault;
-          f.seed = fault.seed ^ (seed * 0x9E3779B97F4A7C15ULL);
-          st = (*env)->InjectFault(f);
+          st = (*env)->InjectFault(sim::FaultForEpisode(fault, seed));
         }
         if (!st.ok()) break;
         sim::Observation obs = (*env)->Observe(record || rgb);

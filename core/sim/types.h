@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "core/common/pose.h"
+#include "core/common/seed.h"
 
 namespace flare::sim {
 
@@ -52,5 +53,13 @@ struct Fault {
   double magnitude = 0.1;       // displace: metres; push: metres of end-effector offset
   uint64_t seed = 0;            // random direction
 };
+
+// `fault` as it is injected into the episode seeded with `episode_seed`: its seed mixed with the
+// episode's (SplitMix64 of both), so each episode draws its own direction and the evaluation farm
+// and `flare rollout` draw the same one for the same episode seed.
+inline Fault FaultForEpisode(Fault fault, uint64_t episode_seed) {
+  fault.seed = SplitMix64(fault.seed ^ episode_seed);
+  return fault;
+}
 
 }  // namespace flare::sim
