@@ -75,7 +75,8 @@ add_library(flare_sim STATIC
   core/sim/expert_stack.cc
   core/sim/expert_coffee.cc
   core/sim/expert_threading.cc
-  core/sim/expert_assembly.cc)
+  core/sim/expert_assembly.cc
+  core/sim/stall_kick.cc)
 if(FLARE_GL STREQUAL "egl")
   set_source_files_properties(core/sim/renderer.cc PROPERTIES COMPILE_DEFINITIONS FLARE_GL_EGL)
 endif()

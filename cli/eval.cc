@@ -38,7 +38,7 @@ int RunEval(const std::vector<std::string>& argv) {
                         {"tasks", "methods", "trials", "sim", "policy", "arbiter", "arbiter-backend", "models", "out",
                          "id", "concurrency", "seed", "videos", "fault", "replan", "monitor-every", "confirm",
                          "reset-budget", "max-resets", "config_dir", "horizon", "tls_ca", "tls_cert", "tls_key",
-                         "tls_server_name", "auth_token_file", "monitor-timing"},
+                         "tls_server_name", "auth_token_file", "monitor-timing", "stall-kick"},
                         {"id-from-spec"});
   if (!args.ok()) return Fail(args.status());
   orch::EvalSpec spec;
@@ -75,6 +75,11 @@ int RunEval(const std::vector<std::string>& argv) {
   absl::StatusOr<orch::MonitorTiming> timing = orch::ParseMonitorTiming(args->Get("monitor-timing", "auto"));
   if (!timing.ok()) return Fail(timing.status());
   spec.runner.monitor_timing = *timing;
+  if (args->Has("stall-kick")) {
+    absl::StatusOr<sim::StallKick> kick = sim::ParseStallKick(args->Get("stall-kick"));
+    if (!kick.ok()) return Fail(kick.status());
+    spec.runner.stall_kick = *kick;
+  }
   if (args->Has("fault")) {
     auto faults = ParseFaultList(args->Get("fault"));
     if (!faults.ok()) return Fail(faults.status());
@@ -202,7 +207,7 @@ int RunEval(const std::vector<std::string>& argv) {
 const CommandRegistrar kReg("eval",
                             "eval --tasks T1,T2 --methods base,retry,flare,reset_only,oracle,oracle_reset_only --trials N [--sim H:P,...] "
                             "[--policy H:P] [--arbiter H:P] [--out DIR] [--id ID] [--tls_ca PEM [--tls_server_name N] "
-                            "[--tls_cert PEM --tls_key PEM]] [--auth_token_file F] [--monitor-timing auto|lockstep|async] [--id-from-spec]  "
+                            "[--tls_cert PEM --tls_key PEM]] [--auth_token_file F] [--monitor-timing auto|lockstep|async] [--stall-kick STILL[:M[:GRIP]]] [--id-from-spec]  "
                             "closed-loop evaluation",
                             &RunEval);
 

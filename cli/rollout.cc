@@ -14,7 +14,7 @@ namespace flare::cli {
 namespace {
 
 int RunRollout(const std::vector<std::string>& argv) {
-  auto args = ParseArgs(argv, {"task", "model", "adapter", "n", "video", "video_count", "seed", "exec", "workers", "threads", "trace", "ensemble", "reset_skill", "assets", "trace_count", "from_failures", "fault"}, {"home_arm"});
+  auto args = ParseArgs(argv, {"task", "model", "adapter", "n", "video", "video_count", "seed", "exec", "workers", "threads", "trace", "ensemble", "reset_skill", "assets", "trace_count", "from_failures", "fault", "stall_kick"}, {"home_arm"});
   auto fail = [](const absl::Status& s) {
     std::fprintf(stderr, "flare rollout: %s\n", s.ToString().c_str());
     return 1;
@@ -91,6 +91,11 @@ int RunRollout(const std::vector<std::string>& argv) {
     if (!faults.ok()) return fail(faults.status());
     ro.faults = *std::move(faults);
   }
+  if (args->Has("stall_kick")) {
+    auto kick = sim::ParseStallKick(args->Get("stall_kick"));
+    if (!kick.ok()) return fail(kick.status());
+    ro.stall_kick = *kick;
+  }
   auto ensemble = args->GetDouble("ensemble", -1);
   if (!ensemble.ok()) return fail(ensemble.status());
   ro.ensemble_m = *ensemble;
@@ -100,7 +105,16 @@ int RunRollout(const std::vector<std::string>& argv) {
   progress.Finish();
   if (!r.ok()) return fail(r.status());
   double steps = 0;
-  for (const auto& e : r->episodes) steps += e.steps;
+  int kicks = 0, kicked = 0, kicked_ok = 0;
+  for (const auto& e : r->episodes) {
+    steps += e.steps;
+    kicks += e.stall_kicks;
+    kicked += e.stall_kicks > 0;
+    kicked_ok += e.stall_kicks > 0 && e.success;
+  }
+  if (ro.stall_kick.still_steps > 0) {
+    std::printf("stall kicks: %d in %d episodes, %d of which succeeded\n", kicks, kicked, kicked_ok);
+  }
   std::printf("task %s adapter %s: %d/%d successes, %.1f%% (Wilson 95%% [%.1f, %.1f]); mean %.0f steps; "
               "inference p50 %.2f ms p99 %.2f ms over %zu calls; %.1f s\n",
               spec->id.c_str(), ro.adapter_id.c_str(), r->successes, r->trials, 100.0 * r->successes / r->trials,
@@ -111,7 +125,7 @@ int RunRollout(const std::vector<std::string>& argv) {
 }
 
 const CommandRegistrar kReg("rollout",
-                            "rollout --task T --model DIR [--adapter NAME] [--n 50] [--video DIR] [--trace DIR --trace_count N] [--exec K] [--ensemble M] [--reset_skill S --assets DIR] [--from_failures MINE_DIR [--home_arm]] [--fault KIND:STEP[:OBJECT[:M]]] [--workers W]\n"
+                            "rollout --task T --model DIR [--adapter NAME] [--n 50] [--video DIR] [--trace DIR --trace_count N] [--exec K] [--ensemble M] [--reset_skill S --assets DIR] [--from_failures MINE_DIR [--home_arm]] [--fault KIND:STEP[:OBJECT[:M]]] [--stall_kick STILL[:M[:GRIP]]] [--workers W]\n"
                             "                                 run a policy adapter in-process on the simulator; success rate with its Wilson interval",
                             &RunRollout);
 

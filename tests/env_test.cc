@@ -11,6 +11,7 @@
 
 #include "core/sim/expert.h"
 #include "core/sim/model_builder.h"
+#include "core/sim/stall_kick.h"
 #include "core/sim/still.h"
 
 namespace flare::sim {
@@ -372,6 +373,87 @@ TEST(EnvTest, StillStepsCountHeldStillStepsAndRestartOnMotionAndRestore) {
   EXPECT_LT(still(), 2) << "the hand is still decelerating";
   ASSERT_TRUE(env->SetState(state).ok());
   EXPECT_EQ(still(), 0) << "a restored state starts its count afresh";
+}
+
+TEST(StallKickTest, ParsesItsFieldsAndNamesWhatIsWrong) {
+  absl::StatusOr<StallKick> k = ParseStallKick("30:0.1:1");
+  ASSERT_TRUE(k.ok()) << k.status();
+  EXPECT_EQ(k->still_steps, 30);
+  EXPECT_DOUBLE_EQ(k->distance_m, 0.1);
+  EXPECT_DOUBLE_EQ(k->gripper, 1.0);
+  ASSERT_TRUE(ParseStallKick("25").ok());
+  EXPECT_DOUBLE_EQ(ParseStallKick("25")->distance_m, StallKick{}.distance_m);
+  for (const auto& [text, why] : std::vector<std::pair<std::string, std::string>>{
+           {"0", "STILL_STEPS is not an integer >= 1"},
+           {"x", "STILL_STEPS is not an integer >= 1"},
+           {"30:far", "DISTANCE_M is not a number"},
+           {"30:0.9", "distance_m 0.9 is outside (0, 0.5]"},
+           {"30:0.1:2", "gripper 2 is outside [-1, 1]"},
+           {"30:0.1:1:4", "more than three fields"}}) {
+    absl::StatusOr<StallKick> bad = ParseStallKick(text);
+    EXPECT_EQ(bad.status().code(), absl::StatusCode::kInvalidArgument) << text;
+    EXPECT_THAT(bad.status().message(), HasSubstr(why)) << text;
+  }
+}
+
+TEST(StallKickTest, IsDueOnlyAtTheStillThresholdWithKicksLeft) {
+  StallKick k;
+  k.still_steps = 30;
+  k.max_kicks = 2;
+  Observation obs;
+  EXPECT_FALSE(StallKickDue(k, obs, 0));  // no still count in the observation
+  obs.low_dim[kStillStepsKey] = {29};
+  EXPECT_FALSE(StallKickDue(k, obs, 0));
+  obs.low_dim[kStillStepsKey] = {30};
+  EXPECT_TRUE(StallKickDue(k, obs, 1));
+  EXPECT_FALSE(StallKickDue(k, obs, 2));
+  EXPECT_FALSE(StallKickDue(StallKick{}, obs, 0));  // off by default
+}
+
+TEST(StallKickTest, TargetsLieAtTheDistanceAboveTheHandAndRepeatPerSeedAndIndex) {
+  Pose X_WE;
+  X_WE.p = {0.1, -0.2, 1.0};
+  X_WE.q = QuatFromYaw(0.7);
+  for (int i = 0; i < 50; ++i) {
+    const Pose X_WT = StallKickTarget(X_WE, 0.08, 1234 + i, i % 3);
+    EXPECT_NEAR((X_WT.p - X_WE.p).norm(), 0.08, 1e-12);
+    EXPECT_GE(X_WT.p.z(), X_WE.p.z());
+    EXPECT_LT(AngleBetween(X_WT.q, X_WE.q), 1e-12);
+  }
+  EXPECT_LT((StallKickTarget(X_WE, 0.08, 5, 0).p - StallKickTarget(X_WE, 0.08, 5, 0).p).norm(), 1e-15);
+  EXPECT_GT((StallKickTarget(X_WE, 0.08, 5, 0).p - StallKickTarget(X_WE, 0.08, 5, 1).p).norm(), 1e-3);
+  EXPECT_GT((StallKickTarget(X_WE, 0.08, 5, 0).p - StallKickTarget(X_WE, 0.08, 6, 0).p).norm(), 1e-3);
+}
+
+TEST(StallKickTest, ItsActionsDriveTheHandToTheTargetWithTheGripperOpen) {
+  auto env = MakeEnv("stack_d0");
+  ASSERT_TRUE(env->Reset(2).ok());
+  StallKick k;
+  k.still_steps = 30;
+  const Pose X_WT = StallKickTarget(env->EefPose_W(), k.distance_m, 2, 0);
+  int steps = 0;
+  for (; steps < 40; ++steps) {
+    std::optional<Action> a = StallKickAction(k, env->EefPose_W(), X_WT);
+    if (!a) break;
+    EXPECT_DOUBLE_EQ((*a)[6], -1.0);
+    ASSERT_TRUE(env->Step(*a).ok());
+  }
+  EXPECT_LT(steps, 40);
+  EXPECT_LT((env->EefPose_W().p - X_WT.p).norm(), 0.01);
+}
+
+TEST(StallKickTest, TheHandPoseIsReadFromTheObservationOrItsAbsenceNamed) {
+  auto env = MakeEnv("stack_d0");
+  ASSERT_TRUE(env->Reset(2).ok());
+  const Observation obs = env->Observe(false);
+  absl::StatusOr<Pose> X = EefPoseOfObservation(obs);
+  ASSERT_TRUE(X.ok()) << X.status();
+  EXPECT_LT((X->p - env->EefPose_W().p).norm(), 1e-9);
+  EXPECT_LT(AngleBetween(X->q, env->EefPose_W().q), 1e-6);
+  Observation bad = obs;
+  bad.low_dim.erase("robot0_eef_quat");
+  EXPECT_EQ(EefPoseOfObservation(bad).status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(EefPoseOfObservation(bad).status().message(), HasSubstr("robot0_eef_quat"));
 }
 
 }  // namespace

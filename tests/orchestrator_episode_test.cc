@@ -261,6 +261,70 @@ TEST(EpisodeTest, HorizonEndsWithTimeout) {
   EXPECT_EQ(out->steps, 7);
 }
 
+// Holds the hand still with the gripper open, one action per query; counts its queries.
+class HoldingPolicy : public PolicyLink {
+ public:
+  absl::StatusOr<std::vector<sim::Action>> Infer(const PolicyQuery&) override {
+    ++queries;
+    return std::vector<sim::Action>{{0, 0, 0, 0, 0, 0, -1}};
+  }
+  int queries = 0;
+};
+
+TEST(EpisodeTest, AHandHeldStillIsKickedThroughPerturbAndThePolicyPlansAgain) {
+  InProcessSim sim(sim::DefaultTaskConfigDir());
+  HoldingPolicy policy;
+  EpisodeSpec spec = Spec("stack_d0", Method::kRetry);
+  spec.horizon_steps = 200;
+  RunnerOptions o;
+  o.stall_kick.still_steps = 30;
+  o.stall_kick.max_kicks = 2;
+  absl::StatusOr<EpisodeOutcome> out = RunEpisode(spec, Task("stack_d0"), sim, policy, nullptr, o);
+  ASSERT_TRUE(out.ok()) << out.status();
+  EXPECT_EQ(out->stall_kicks, 2);
+  std::vector<const FsmEvent*> kicks, returns;
+  for (const FsmEvent& e : out->events) {
+    if (e.trigger == Trigger::kStalled) kicks.push_back(&e);
+    if (e.trigger == Trigger::kPerturbDone) returns.push_back(&e);
+  }
+  ASSERT_EQ(kicks.size(), 2u);
+  ASSERT_EQ(returns.size(), 2u);
+  EXPECT_EQ(kicks[0]->to, Mode::kPerturb);
+  EXPECT_EQ(returns[0]->to, Mode::kTask);
+  // The hand settles still for 30 steps after the reset and after the first kick; each kick
+  // takes a few steps (8 cm at the OSC's pace) and no more than its budget.
+  EXPECT_GE(kicks[0]->sim_step, 30);
+  EXPECT_GT(returns[0]->sim_step - kicks[0]->sim_step, 2);
+  EXPECT_LE(returns[0]->sim_step - kicks[0]->sim_step, o.stall_kick.max_steps);
+  EXPECT_GE(kicks[1]->sim_step - returns[0]->sim_step, 30);
+  // The policy was not asked for actions while the kick drove the hand.
+  const int kick_steps = (returns[0]->sim_step - kicks[0]->sim_step) + (returns[1]->sim_step - kicks[1]->sim_step);
+  EXPECT_EQ(policy.queries, out->steps - kick_steps);
+  EXPECT_EQ(out->failure_reason, FailureReason::kTimeout);
+}
+
+TEST(EpisodeTest, WithoutAStallKickAHandHeldStillIsLeftAlone) {
+  InProcessSim sim(sim::DefaultTaskConfigDir());
+  HoldingPolicy policy;
+  EpisodeSpec spec = Spec("stack_d0", Method::kRetry);
+  spec.horizon_steps = 100;
+  absl::StatusOr<EpisodeOutcome> out = RunEpisode(spec, Task("stack_d0"), sim, policy, nullptr, RunnerOptions{});
+  ASSERT_TRUE(out.ok()) << out.status();
+  EXPECT_EQ(out->stall_kicks, 0);
+  EXPECT_EQ(policy.queries, 100);
+}
+
+TEST(EpisodeTest, ABadStallKickIsRejected) {
+  InProcessSim sim(sim::DefaultTaskConfigDir());
+  HoldingPolicy policy;
+  RunnerOptions o;
+  o.stall_kick.still_steps = 30;
+  o.stall_kick.distance_m = 2.0;
+  const absl::Status s = RunEpisode(Spec("stack_d0", Method::kRetry), Task("stack_d0"), sim, policy, nullptr, o).status();
+  EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(s.message().find("distance_m"), std::string::npos);
+}
+
 TEST(EpisodeTest, BadRunnerOptionsAreRejected) {
   InProcessSim sim(sim::DefaultTaskConfigDir());
   ExpertPolicy policy(&sim);

@@ -90,8 +90,22 @@ TEST(FsmTest, OodNeedsAnObjectAndRecordsIt) {
   EXPECT_EQ(fsm.mode(), Mode::kTask);
 }
 
+TEST(FsmTest, AStallKickGoesToPerturbAndBackToTaskOnlyFromTask) {
+  RecoveryFsm fsm;
+  ASSERT_TRUE(fsm.Fire(Trigger::kBegin, 0, 0).ok());
+  ASSERT_EQ(*fsm.Fire(Trigger::kStalled, 40, 0.1), Mode::kPerturb);
+  EXPECT_EQ(fsm.Fire(Trigger::kOodConfirmed, 41, 0.1, "cube").status().code(), absl::StatusCode::kFailedPrecondition);
+  ASSERT_EQ(*fsm.Fire(Trigger::kPerturbDone, 52, 0.2), Mode::kTask);
+  EXPECT_EQ(fsm.events().back().trigger, Trigger::kPerturbDone);
+  EXPECT_EQ(fsm.resets_started(), 0);
+  ASSERT_TRUE(fsm.Fire(Trigger::kOodConfirmed, 60, 0.3, "cube").ok());
+  ASSERT_TRUE(fsm.Fire(Trigger::kSwapDone, 60, 0.3).ok());
+  EXPECT_EQ(fsm.Fire(Trigger::kStalled, 70, 0.4).status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_EQ(fsm.mode(), Mode::kReset);
+}
+
 TEST(FsmTest, EveryRunningModeEndsOnSuccessHorizonAndServiceFault) {
-  for (Mode m : {Mode::kTask, Mode::kSwapToReset, Mode::kReset, Mode::kSwapToTask}) {
+  for (Mode m : {Mode::kTask, Mode::kSwapToReset, Mode::kReset, Mode::kSwapToTask, Mode::kPerturb}) {
     for (Trigger t : {Trigger::kTaskSuccess, Trigger::kHorizon, Trigger::kServiceFault}) {
       bool found = false;
       for (const TransitionRule& r : TransitionTable()) found |= r.from == m && r.trigger == t;

@@ -155,6 +155,27 @@ TEST(ShippedModels, ARolloutRejectsANegativeFaultStepAndAnUnknownObject) {
   EXPECT_THAT(std::string(r.status().message()), ::testing::HasSubstr("unknown object 'teapot'"));
 }
 
+TEST(ShippedModels, ARolloutKicksAHandHeldStillAndRejectsABadKick) {
+  auto policy = LoadShipped("vla_lowdim");
+  ASSERT_NE(policy, nullptr);
+  auto spec = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), "stack_three_d0");
+  ASSERT_TRUE(spec.ok()) << spec.status();
+  RolloutOptions o;
+  o.adapter_id = "stack_three_d0";
+  o.n = 2;
+  o.workers = 2;
+  // Held still for 3 steps: the hand pauses that long before every grasp, so each episode is kicked.
+  o.stall_kick.still_steps = 3;
+  o.stall_kick.max_kicks = 2;
+  auto r = RunRollouts(policy.get(), *spec, o);
+  ASSERT_TRUE(r.ok()) << r.status();
+  for (const EpisodeOutcome& e : r->episodes) EXPECT_EQ(e.stall_kicks, 2) << e.seed;
+  o.stall_kick.gripper = 3;
+  const absl::Status bad = RunRollouts(policy.get(), *spec, o).status();
+  EXPECT_EQ(bad.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(bad.message()), ::testing::HasSubstr("gripper 3"));
+}
+
 // models/vla_lowdim_pod: the backbone pre-trained with the pod reset demos and the objects' tilt
 // (docs/reset.md, session 10), its coffee_d0 retry and base adapters and the learned pod reset skill.
 TEST(ShippedModels, ThePodSetHasTiltFeaturesTheCoffeeAdaptersAndThePodSkill) {

@@ -177,6 +177,7 @@ absl::StatusOr<EpisodeOutcome> RunEpisode(const EpisodeSpec& spec, const sim::Ta
       options.reset_budget_steps < 1 || options.max_resets < 0) {
     return absl::InvalidArgumentError("runner options: replan, monitor period, confirmations and budgets must be >= 1");
   }
+  if (absl::Status s = sim::ValidateStallKick(options.stall_kick); !s.ok()) return s;
   EpisodeOutcome out;
   const double t_start = NowS();
   auto wall = [&] { return NowS() - t_start; };
@@ -200,6 +201,8 @@ absl::StatusOr<EpisodeOutcome> RunEpisode(const EpisodeSpec& spec, const sim::Ta
   std::string candidate;  // hysteresis: the verdict being confirmed ("reset:<obj>", "valid", "unrecoverable")
   int candidate_count = 0;
   std::string last_verdict;
+  Pose kick_target_W;  // where the stall kick in progress drives the hand
+  int kick_steps = 0;
 
   const bool use_monitor = monitor != nullptr && MethodUsesMonitor(spec.method);
   const bool lockstep = MonitorWaitsForVerdicts(options.monitor_timing, spec.method);
@@ -314,7 +317,33 @@ absl::StatusOr<EpisodeOutcome> RunEpisode(const EpisodeSpec& spec, const sim::Ta
       swap_to(spec.task_adapter_id, task.instruction, step);
     }
 
-    if (chunk_pos >= chunk.size() || chunk_pos >= static_cast<size_t>(options.replan_every_steps)) {
+    // A hand held still too long in TASK is kicked off its fixed point, then the policy re-plans.
+    if (fsm.mode() == Mode::kTask && sim::StallKickDue(options.stall_kick, *obs, out.stall_kicks)) {
+      absl::StatusOr<Pose> X_WE = sim::EefPoseOfObservation(*obs);
+      if (!X_WE.ok()) return X_WE.status();
+      kick_target_W = sim::StallKickTarget(*X_WE, options.stall_kick.distance_m, spec.seed, out.stall_kicks);
+      kick_steps = 0;
+      ++out.stall_kicks;
+      (void)fsm.Fire(Trigger::kStalled, step, wall());
+    }
+    std::optional<sim::Action> kick_action;
+    if (fsm.mode() == Mode::kPerturb) {
+      absl::StatusOr<Pose> X_WE = sim::EefPoseOfObservation(*obs);
+      if (!X_WE.ok()) return X_WE.status();
+      if (kick_steps < options.stall_kick.max_steps) {
+        kick_action = sim::StallKickAction(options.stall_kick, *X_WE, kick_target_W);
+      }
+      if (kick_action) {
+        ++kick_steps;
+      } else {
+        (void)fsm.Fire(Trigger::kPerturbDone, step, wall());
+        chunk.clear();  // plan afresh from where the kick left the hand
+        chunk_pos = 0;
+      }
+    }
+
+    if (!kick_action &&
+        (chunk_pos >= chunk.size() || chunk_pos >= static_cast<size_t>(options.replan_every_steps))) {
       PolicyQuery pq;
       pq.adapter_id = adapter;
       pq.instruction = instruction;
@@ -332,7 +361,7 @@ absl::StatusOr<EpisodeOutcome> RunEpisode(const EpisodeSpec& spec, const sim::Ta
     }
     const Mode acting_mode = fsm.mode();
     t0 = NowS();
-    absl::StatusOr<SimStepOut> so = sim.Step(chunk[chunk_pos++]);
+    absl::StatusOr<SimStepOut> so = sim.Step(kick_action ? *kick_action : chunk[chunk_pos++]);
     if (!so.ok()) return so.status();
     out.sim_ms.push_back((NowS() - t0) * 1e3);
     obs = std::move(so->observation);

@@ -12,6 +12,7 @@
 #include "absl/status/statusor.h"
 #include "core/orchestrator/links.h"
 #include "core/orchestrator/recovery_fsm.h"
+#include "core/sim/stall_kick.h"
 #include "core/sim/task_spec.h"
 
 namespace flare::orch {
@@ -71,6 +72,9 @@ struct RunnerOptions {
   MonitorTiming monitor_timing = MonitorTiming::kAuto;
   double monitor_timeout_s = 5.0;  // a verdict slower than this marks the monitor unavailable
   int images_px = 84;              // monitor frames
+  // Not in FLARE: kicks out of held-still fixed points in TASK mode (sim/stall_kick.h), for every
+  // method alike; off by default (`flare eval --stall-kick`).
+  sim::StallKick stall_kick;
 };
 
 // Per-step hook (videos, metrics). `mode` and `adapter` are those that produced the action.
@@ -90,6 +94,7 @@ struct EpisodeOutcome {
   int resets_started = 0;
   int resets_succeeded = 0;
   int adapter_swaps = 0;
+  int stall_kicks = 0;
   bool monitor_unavailable = false;  // some verdict timed out or failed; the task went on
   std::vector<FsmEvent> events;
   // Latencies per call, in milliseconds.

@@ -92,6 +92,12 @@ std::string SpecJson(const EvalSpec& spec) {
   j["runner"] = {{"replan_every_steps", r.replan_every_steps}, {"monitor_every_steps", r.monitor_every_steps},
                  {"confirm_verdicts", r.confirm_verdicts},     {"reset_budget_steps", r.reset_budget_steps},
                  {"max_resets", r.max_resets},                 {"monitor_timing", MonitorTimingName(r.monitor_timing)}};
+  // Only when on, so the digest of every spec without it stays what it was.
+  if (r.stall_kick.enabled()) {
+    j["runner"]["stall_kick"] = {{"still_steps", r.stall_kick.still_steps}, {"distance_m", r.stall_kick.distance_m},
+                                 {"gripper", r.stall_kick.gripper},       {"max_steps", r.stall_kick.max_steps},
+                                 {"max_kicks", r.stall_kick.max_kicks}};
+  }
   return j.dump();
 }
 

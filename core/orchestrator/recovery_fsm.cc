@@ -11,6 +11,7 @@ const char* ModeName(Mode m) {
     case Mode::kSwapToReset: return "SWAP_TO_RESET";
     case Mode::kReset: return "RESET";
     case Mode::kSwapToTask: return "SWAP_TO_TASK";
+    case Mode::kPerturb: return "PERTURB";
     case Mode::kSuccess: return "SUCCESS";
     case Mode::kFailure: return "FAILURE";
   }
@@ -29,6 +30,8 @@ const char* TriggerName(Trigger t) {
     case Trigger::kUnrecoverable: return "unrecoverable";
     case Trigger::kResetLimit: return "reset_limit";
     case Trigger::kServiceFault: return "service_fault";
+    case Trigger::kStalled: return "stalled";
+    case Trigger::kPerturbDone: return "perturb_done";
   }
   return "?";
 }
@@ -59,10 +62,12 @@ const std::vector<TransitionRule>& TransitionTable() {
         {M::kTask, T::kResetLimit, M::kFailure, R::kResetBudgetExhausted},
         {M::kTask, T::kUnrecoverable, M::kFailure, R::kUnrecoverable},
         {M::kReset, T::kUnrecoverable, M::kFailure, R::kUnrecoverable},
+        {M::kTask, T::kStalled, M::kPerturb, R::kNone},
+        {M::kPerturb, T::kPerturbDone, M::kTask, R::kNone},
     };
     // Success and the horizon end the episode from every running mode (a reset can finish the
     // task by accident; the horizon is wall-to-wall), and so does a service fault.
-    for (M m : {M::kTask, M::kSwapToReset, M::kReset, M::kSwapToTask}) {
+    for (M m : {M::kTask, M::kSwapToReset, M::kReset, M::kSwapToTask, M::kPerturb}) {
       t.push_back({m, T::kTaskSuccess, M::kSuccess, R::kNone});
       t.push_back({m, T::kHorizon, M::kFailure, R::kTimeout});
       t.push_back({m, T::kServiceFault, M::kFailure, R::kServiceFault});

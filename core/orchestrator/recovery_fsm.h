@@ -1,7 +1,9 @@
 // The recovery state machine of one closed-loop episode (FLARE's orchestration):
 //   START -> TASK -> (OOD confirmed for object j) SWAP_TO_RESET -> RESET(j)
 //         -> (scene valid | reset step budget spent) SWAP_TO_TASK -> TASK -> ... -> SUCCESS | FAILURE
-// In-distribution errors need no transition: the retry-capable task adapter handles them.
+// In-distribution errors need no transition: the retry-capable task adapter handles them. With a
+// stall kick configured (sim/stall_kick.h; not in FLARE), a hand held still too long in TASK
+// goes TASK -> (stalled) PERTURB -> (perturb_done) TASK.
 // The table below is the whole behaviour; RecoveryFsm only looks rules up and records events.
 #pragma once
 
@@ -12,7 +14,7 @@
 
 namespace flare::orch {
 
-enum class Mode { kStart, kTask, kSwapToReset, kReset, kSwapToTask, kSuccess, kFailure };
+enum class Mode { kStart, kTask, kSwapToReset, kReset, kSwapToTask, kPerturb, kSuccess, kFailure };
 enum class Trigger {
   kBegin,            // the episode's first observation is in
   kOodConfirmed,     // the monitor named a resettable object often enough (hysteresis passed)
@@ -24,6 +26,8 @@ enum class Trigger {
   kUnrecoverable,    // the monitor or the scene says no reset skill applies
   kResetLimit,       // another reset is needed but the episode's reset budget is exhausted
   kServiceFault,     // a service failed and could not be recovered within the episode
+  kStalled,          // the hand held still for the stall kick's threshold in TASK
+  kPerturbDone,      // the stall kick reached its target or ran out of steps
 };
 enum class FailureReason { kNone, kTimeout, kUnrecoverable, kResetBudgetExhausted, kServiceFault };
 

@@ -8,6 +8,7 @@
 #include <filesystem>
 #include <fstream>
 #include <mutex>
+#include <random>
 #include <thread>
 
 #include "absl/strings/str_cat.h"
@@ -77,6 +78,7 @@ void PolicyRunner::Reset() {
 
 absl::StatusOr<RolloutReport> RunRollouts(Policy* policy, const sim::TaskSpec& spec, const RolloutOptions& o) {
   if (o.n < 1) return absl::InvalidArgumentError("n must be at least 1");
+  if (absl::Status s = sim::ValidateStallKick(o.stall_kick); !s.ok()) return s;
   for (const auto& [fault_step, fault] : o.faults) {
     if (fault_step < 0) return absl::InvalidArgumentError(absl::StrCat("fault step ", fault_step, " is negative"));
   }
@@ -125,9 +127,13 @@ absl::StatusOr<RolloutReport> RunRollouts(Policy* policy, const sim::TaskSpec& s
       if (!o.trace_dir.empty() && i < o.trace_count) {
         trace.open(absl::StrFormat("%s/%s_%s_seed%llu.csv", o.trace_dir, spec.id, o.adapter_id, (unsigned long long)seed));
       }
+      std::vector<bool> injected(o.faults.size(), false);
       for (int t = 0; st.ok() && t < spec.horizon_steps; ++t) {
-        for (const auto& [fault_step, fault] : o.faults) {
-          if (fault_step != t || !st.ok()) continue;
+        for (size_t k = 0; k < o.faults.size(); ++k) {
+          const auto& [fault_step, fault] = o.faults[k];
+          // A stall kick advances t several steps at once: a fault scheduled inside it fires now.
+          if (fault_step > t || injected[k] || !st.ok()) continue;
+          injected[k] = true;
           st = (*env)->InjectFault(sim::FaultForEpisode(fault, seed));
         }
         if (!st.ok()) break;
@@ -144,6 +150,21 @@ absl::StatusOr<RolloutReport> RunRollouts(Policy* policy, const sim::TaskSpec& s
           }
           st = video->AddFrame(*tile, {spec.id, absl::StrCat("adapter ", o.adapter_id), absl::StrCat("step ", t)});
           if (!st.ok()) break;
+        }
+        if (sim::StallKickDue(o.stall_kick, obs, out.stall_kicks)) {
+          const Pose X_WT = sim::StallKickTarget((*env)->EefPose_W(), o.stall_kick.distance_m, seed, out.stall_kicks);
+          ++out.stall_kicks;
+          for (int s = 0; s < o.stall_kick.max_steps && t < spec.horizon_steps; ++s) {
+            std::optional<sim::Action> a = sim::StallKickAction(o.stall_kick, (*env)->EefPose_W(), X_WT);
+            if (!a) break;
+            auto r = (*env)->Step(*a);
+            if (!r.ok()) { st = r.status(); break; }
+            ++t;
+            if (r->success) { out.success = true; break; }
+          }
+          runner.Reset();  // plan afresh from where the kick left the hand
+          if (!st.ok() || out.success || t >= spec.horizon_steps) { out.steps = t; break; }
+          obs = (*env)->Observe(record || rgb);
         }
         auto a = runner.Act(obs);
         if (!a.ok()) { st = a.status(); break; }

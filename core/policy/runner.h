@@ -13,6 +13,7 @@
 #include "absl/status/statusor.h"
 #include "core/common/stats.h"
 #include "core/policy/policy.h"
+#include "core/sim/stall_kick.h"
 #include "core/sim/task_spec.h"
 #include "core/sim/types.h"
 
@@ -72,6 +73,8 @@ struct RolloutOptions {
   // `flare eval --fault` does; the fault's random direction is drawn from its seed mixed with the
   // episode's, so each episode gets its own and a rerun the same.
   std::vector<std::pair<int, sim::Fault>> faults;
+  // Run-time kicks out of held-still fixed points (sim/stall_kick.h); off by default.
+  sim::StallKick stall_kick;
   std::function<void(int done, int successes)> on_episode;
 };
 
@@ -79,6 +82,7 @@ struct EpisodeOutcome {
   uint64_t seed = 0;
   bool success = false;
   int steps = 0;
+  int stall_kicks = 0;  // RolloutOptions::stall_kick kicks made
 };
 
 struct RolloutReport {
