@@ -7,6 +7,7 @@
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
+#include "absl/strings/strip.h"
 #include "core/common/seed.h"
 #include "core/sim/expert.h"
 #include "core/sim/still.h"
@@ -37,7 +38,7 @@ absl::StatusOr<StallKick> ParseStallKick(const std::string& text) {
   if (!absl::SimpleAtoi(parts[0], &k.still_steps) || k.still_steps < 1) return bad("STILL_STEPS is not an integer >= 1");
   if (parts.size() > 1 && !absl::SimpleAtod(parts[1], &k.distance_m)) return bad("DISTANCE_M is not a number");
   if (parts.size() > 2 && !absl::SimpleAtod(parts[2], &k.gripper)) return bad("GRIPPER is not a number");
-  if (absl::Status s = ValidateStallKick(k); !s.ok()) return bad(std::string(s.message()));
+  if (absl::Status s = ValidateStallKick(k); !s.ok()) return bad(std::string(absl::StripPrefix(s.message(), "stall kick: ")));
   return k;
 }
 

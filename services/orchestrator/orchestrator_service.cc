@@ -89,6 +89,9 @@ absl::StatusOr<EvalSpec> OrchestratorServiceImpl::SpecFromRequest(const v1::RunE
   spec.trials = req.trials_per_task();
   spec.base_seed = req.base_seed();
   spec.horizon_steps = req.horizon_steps();
+  spec.runner.stall_kick.still_steps = req.stall_kick_still_steps();
+  if (req.stall_kick_distance_m() != 0) spec.runner.stall_kick.distance_m = req.stall_kick_distance_m();
+  if (absl::Status s = sim::ValidateStallKick(spec.runner.stall_kick); !s.ok()) return s;
   spec.max_concurrent = req.max_concurrent_episodes() > 0 ? req.max_concurrent_episodes() : 2;
   spec.videos_per_cell = req.record_videos() ? 1 : 0;
   spec.out_dir = out_dir_ + "/" + spec.evaluation_id;

@@ -171,6 +171,7 @@ def test_an_unreachable_service_is_named(farm):
     (["--trials", "0"], "--trials must be >= 1"),
     (["--tasks", "no_such_task"], "unknown task 'no_such_task'"),
     (["--methods", "flare", "--sim", "x"], "needs an MLLM arbiter"),
+    (["--stall-kick", "30:0.9"], "distance_m 0.9 is outside (0, 0.5]"),
 ])
 def test_an_invalid_spec_is_rejected_before_anything_runs(farm, flags, message):
     base = {"--tasks": TASK, "--methods": "retry", "--trials": "1"}
@@ -218,6 +219,12 @@ def test_the_orchestrator_binary_runs_an_evaluation_over_its_rpc(farm, tmp_path)
             list(stub.RunEvaluation(orchestrator_pb2.RunEvaluationRequest(evaluation_id="bad", task_ids=[TASK],
                                                                           trials_per_task=1), timeout=30))
         assert e.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+        with pytest.raises(grpc.RpcError) as e:
+            list(stub.RunEvaluation(orchestrator_pb2.RunEvaluationRequest(
+                evaluation_id="bad", task_ids=[TASK], methods=[orchestrator_pb2.METHOD_RETRY], trials_per_task=1,
+                stall_kick_still_steps=-1), timeout=30))
+        assert e.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+        assert "still_steps -1 is negative" in e.value.details()
         with pytest.raises(grpc.RpcError) as e:
             list(stub.RunEvaluation(orchestrator_pb2.RunEvaluationRequest(
                 evaluation_id="bad", task_ids=["no_such_task"], methods=[orchestrator_pb2.METHOD_RETRY],
