@@ -22,7 +22,7 @@ int Fail(const absl::Status& s) {
 int RunAugment(const std::vector<std::string>& argv) {
   auto args = ParseArgs(argv,
                         {"src", "out", "n", "task", "max-rot-deg", "max-trans-m", "workers", "seed", "attempts",
-                         "max-attempts", "noise", "perturb-prob", "drop-prob"},
+                         "max-attempts", "noise", "perturb-prob", "drop-prob", "miss-prob"},
                         {"no-perturb", "images", "overwrite", "quiet", "held-object-correction", "held-object-tracking", "clean-labels"});
   if (!args.ok()) return Fail(args.status());
   if (!args->Has("src")) return Fail(absl::InvalidArgumentError("--src SRC.hdf5 is required"));
@@ -40,8 +40,10 @@ int RunAugment(const std::vector<std::string>& argv) {
   auto noise = args->GetDouble("noise", 0.05);
   auto perturb_prob = args->GetDouble("perturb-prob", 1.0);
   auto drop_prob = args->GetDouble("drop-prob", 0.0);
+  auto miss_prob = args->GetDouble("miss-prob", 0.0);
   for (const absl::Status& s : {n.status(), rot.status(), trans.status(), workers.status(), seed.status(),
-                                attempts.status(), max_attempts.status(), noise.status(), perturb_prob.status(), drop_prob.status()}) {
+                                attempts.status(), max_attempts.status(), noise.status(), perturb_prob.status(), drop_prob.status(),
+                                miss_prob.status()}) {
     if (!s.ok()) return Fail(s);
   }
   if (count_only && args->Has("n")) {
@@ -67,6 +69,7 @@ int RunAugment(const std::vector<std::string>& argv) {
   cfg.options.action_noise = *noise;
   cfg.options.perturb_probability = *perturb_prob;
   cfg.options.drop_probability = *drop_prob;
+  cfg.options.miss_probability = *miss_prob;
   cfg.options.images = args->Has("images");
   cfg.options.held_object_correction = args->Has("held-object-correction");
   cfg.options.held_object_tracking = args->Has("held-object-tracking");
@@ -106,6 +109,11 @@ int RunAugment(const std::vector<std::string>& argv) {
                        ? absl::StrFormat(", drop and re-grasp at %.0f%% of held junctions (%lld kept demos have one)",
                                          100 * cfg.options.drop_probability,
                                          static_cast<long long>(summary->drops_kept))
+                       : "",
+                   cfg.options.miss_probability > 0
+                       ? absl::StrFormat(", missed grasps at %.0f%% of grasps (%lld kept demos have one)",
+                                         100 * cfg.options.miss_probability,
+                                         static_cast<long long>(summary->misses_kept))
                        : "")
           .c_str(),
       cfg.workers, summary->wall_s,
@@ -119,7 +127,7 @@ const CommandRegistrar kReg(
     "augment",
     "augment --src SRC.hdf5 --out OUT.hdf5 [--n 500] [--max-rot-deg 45] [--max-trans-m 0.5] [--no-perturb]\n"
     "          [--workers N] [--seed S] [--images] [--overwrite] [--task T] [--attempts K] [--max-attempts M]\n"
-    "          [--held-object-correction] [--held-object-tracking] [--clean-labels] [--perturb-prob P] [--drop-prob P]\n"
+    "          [--held-object-correction] [--held-object-tracking] [--clean-labels] [--perturb-prob P] [--drop-prob P] [--miss-prob P]\n"
     "          generate validated demos from MimicGen-format source demos (perturbation & bridging)",
     &RunAugment);
 

@@ -687,6 +687,69 @@ TEST(AugmentAttemptTest, ADropLetsTheHeldObjectGoClosesOnNothingAndGraspsItAgain
   EXPECT_GT(regrasped, 0);
 }
 
+TEST(AugmentAttemptTest, AMissClosesBesideTheObjectOpensAndGraspsAgain) {
+  AugmentOptions o;
+  o.perturb = false;
+  o.miss_probability = 1.0;
+  auto gen = Generator::Create(StackSource(), o);
+  ASSERT_TRUE(gen.ok()) << gen.status();
+  int regrasped = 0;
+  for (int i = 0; i < 4; ++i) {
+    auto r = (*gen)->Attempt(31, i);
+    ASSERT_TRUE(r.ok()) << r.status();
+    ASSERT_EQ(r->misses, 1);
+    ASSERT_EQ(r->perturbations.size(), 1u);
+    const auto& [X_from, X_miss] = r->perturbations[0];
+    const double sideways = std::hypot(X_miss.p.x() - X_from.p.x(), X_miss.p.y() - X_from.p.y());
+    EXPECT_GE(sideways, o.miss_min_m - 1e-9);
+    EXPECT_LE(sideways, o.miss_max_m + 1e-9);
+    EXPECT_NEAR(X_miss.p.z(), X_from.p.z(), 1e-9);
+    const data::EpisodeRecord& rec = r->record;
+    // Without perturbation the miss is the only masked run: the carry sideways with the fingers
+    // open, then miss_closed_steps closed, all masked; then the opening, a training target.
+    int begin = -1, end = -1;
+    for (size_t t = 0; t < rec.segment_kind.size(); ++t) {
+      const bool masked = rec.segment_kind[t] == static_cast<int>(data::SegmentKind::kPerturbation);
+      if (masked && begin < 0) begin = static_cast<int>(t);
+      if (!masked && begin >= 0) {
+        end = static_cast<int>(t);
+        break;
+      }
+    }
+    ASSERT_GE(begin, 1);
+    ASSERT_GT(end - begin, o.miss_closed_steps);
+    EXPECT_EQ(r->perturbation_steps, end - begin);
+    for (int k = 0; k < o.miss_closed_steps; ++k) {
+      EXPECT_GT(rec.gripper_action[end - o.miss_closed_steps + k], 0.0) << "closing beside the cube at " << k;
+    }
+    const std::vector<int>& grasp = rec.subtask_term_signals.at("grasp");
+    EXPECT_EQ(grasp[end - 1], 0) << "the closed hand holds nothing";
+    ASSERT_LE(static_cast<size_t>(end + o.miss_open_steps), rec.segment_kind.size());
+    for (int k = 0; k < o.miss_open_steps; ++k) {
+      EXPECT_EQ(rec.segment_kind[end + k], static_cast<int>(data::SegmentKind::kBridging)) << k;
+      EXPECT_EQ(rec.train_mask[end + k], 1) << k;
+      EXPECT_EQ(rec.gripper_action[end + k], -1.0) << "opening again at " << k;
+    }
+    EXPECT_EQ(rec.src_demo_inds.size(), 3u);  // the grasp subtask twice, then the stacking
+    if (r->success) ++regrasped;
+  }
+  EXPECT_GT(regrasped, 0) << "a missed grasp is done again and the task still finishes";
+}
+
+TEST(AugmentOptionsTest, MissOptionsOutOfRangeAreNamed) {
+  AugmentOptions o;
+  o.miss_probability = 1.5;
+  EXPECT_THAT(ValidateOptions(o).message(), HasSubstr("miss probability 1.5"));
+  o.miss_probability = 0.5;
+  o.miss_min_m = 0.2;
+  o.miss_max_m = 0.1;
+  EXPECT_EQ(ValidateOptions(o).code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(ValidateOptions(o).message(), HasSubstr("miss distances"));
+  o.miss_min_m = 0.03;
+  o.miss_open_steps = 0;
+  EXPECT_THAT(ValidateOptions(o).message(), HasSubstr("miss steps"));
+}
+
 TEST(AugmentAttemptTest, HeldObjectTrackingCorrectsAgainAtEveryStepOfTheSegment) {
   AugmentOptions o;
   o.perturb = false;

@@ -43,6 +43,15 @@ absl::Status ValidateOptions(const AugmentOptions& o) {
   if (!(o.drop_probability >= 0 && o.drop_probability <= 1)) {
     return bad(absl::StrCat("drop probability ", o.drop_probability, " is outside [0, 1]"));
   }
+  if (!(o.miss_probability >= 0 && o.miss_probability <= 1)) {
+    return bad(absl::StrCat("miss probability ", o.miss_probability, " is outside [0, 1]"));
+  }
+  if (!(o.miss_min_m > 0 && o.miss_min_m <= o.miss_max_m && o.miss_max_m <= 0.3)) {
+    return bad(absl::StrCat("miss distances ", o.miss_min_m, "..", o.miss_max_m, " m are not 0 < min <= max <= 0.3"));
+  }
+  if (o.miss_closed_steps < 1 || o.miss_open_steps < 1) {
+    return bad(absl::StrCat("miss steps (closed ", o.miss_closed_steps, ", open ", o.miss_open_steps, ") must be >= 1"));
+  }
   if (o.drop_open_steps < 1 || o.drop_closed_steps < 0) {
     return bad(absl::StrCat("drop steps (open ", o.drop_open_steps, ", closed ", o.drop_closed_steps,
                             ") must be >= 1 and >= 0"));
@@ -243,12 +252,13 @@ absl::StatusOr<AttemptResult> Generator::Attempt(uint64_t seed, int64_t index) {
   Pose last_target = env.EefPose_W();
   bool going = true;
   bool dropped = false;     // the one drop of drop_probability has happened
-  bool regrasping = false;  // this iteration does subtask i again after that drop
+  bool regrasping = false;  // this iteration does subtask i again after that drop or a miss
+  bool missed = false;      // the one miss of miss_probability has happened
   for (int i = 0; i < n_sub && going; ++i) {
     const sim::Subtask& st = spec.subtasks[i];
     // The drop: let the previous subtask's object go, close the hand on nothing, and do that
     // subtask again (the loop's ++i after i -= 2 comes back to i - 1).
-    if (o.drop_probability > 0 && !dropped && i > 0 && env.IsGrasping(spec.subtasks[i - 1].object) &&
+    if (o.drop_probability > 0 && !dropped && !missed && i > 0 && env.IsGrasping(spec.subtasks[i - 1].object) &&
         std::uniform_real_distribution<double>(0.0, 1.0)(rng) < o.drop_probability) {
       dropped = true;
       ++res.drops;
@@ -348,7 +358,40 @@ absl::StatusOr<AttemptResult> Generator::Attempt(uint64_t seed, int64_t index) {
     }
     res.bridge_ends.push_back({targets.front(), bridge.back(), env.EefPose_W()});
     // The re-targeted segment with the source's gripper commands.
+    bool miss_now = false;
     for (int t = s; t < e; ++t) {
+      // The miss: where the source first closes the fingers, close them beside the object instead,
+      // open again and do this subtask over.
+      if (o.miss_probability > 0 && !missed && !dropped && !regrasp && t > s && d.gripper_action[t] > 0 &&
+          d.gripper_action[t - 1] <= 0 && std::uniform_real_distribution<double>(0.0, 1.0)(rng) < o.miss_probability) {
+        missed = true;
+        miss_now = true;
+        ++res.misses;
+        const Pose X_WE = env.EefPose_W();
+        const double heading = std::uniform_real_distribution<double>(-M_PI, M_PI)(rng);
+        const double dist = std::uniform_real_distribution<double>(o.miss_min_m, o.miss_max_m)(rng);
+        // Up clear of the object, sideways, and down to the grasp's height again: sliding the open
+        // fingers sideways at that height would drag the object along between them.
+        Pose X_up = X_WE, X_miss = X_WE;
+        X_up.p.z() += o.miss_lift_m;
+        X_miss.p += dist * Eigen::Vector3d(std::cos(heading), std::sin(heading), 0.0);
+        Pose X_over = X_miss;
+        X_over.p.z() += o.miss_lift_m;
+        res.perturbations.push_back({X_WE, X_miss});
+        for (const auto& [X_a, X_b] : {std::pair{X_WE, X_up}, std::pair{X_up, X_over}, std::pair{X_over, X_miss}}) {
+          going = going && run(PathBetween(X_a, X_b, o.path_step_m, o.path_step_rad), kGripperOpen,
+                               data::SegmentKind::kPerturbation);
+        }
+        for (int k = 0; going && k < o.miss_closed_steps; ++k) {
+          going = step(X_miss, d.gripper_action[t], data::SegmentKind::kPerturbation) && !success;
+        }
+        for (int k = 0; going && k < o.miss_open_steps; ++k) {
+          going = step(X_miss, kGripperOpen, data::SegmentKind::kBridging) && !success;
+        }
+        last_gripper = kGripperOpen;
+        last_target = X_miss;
+        break;
+      }
       last_gripper = d.gripper_action[t];
       if (track && t > s && env.IsGrasping(held)) {
         targets[t - s] = Compose(uncorrected[t - s], HeldObjectCorrection(d.eef_pose_W[t], d.subtask_object_pose_W[i - 1][t],
@@ -358,6 +401,12 @@ absl::StatusOr<AttemptResult> Generator::Attempt(uint64_t seed, int64_t index) {
         going = false;
         break;
       }
+    }
+    if (miss_now) {
+      if (!going) break;
+      regrasping = true;
+      --i;  // the loop's ++i comes back to this subtask
+      continue;
     }
     last_target = targets.back();
   }
@@ -452,6 +501,7 @@ absl::StatusOr<GenerateSummary> Generate(const SourceSet& source, const Generate
     if (r->success) {
       ++sum.successes;
       sum.drops_kept += r->drops;
+      sum.misses_kept += r->misses;
       if (writer) {
         if (auto s = writer->AppendDemo(r->record); !s.ok()) {
           error = s;

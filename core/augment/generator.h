@@ -98,6 +98,20 @@ struct AugmentOptions {
   double drop_probability = 0.0;
   int drop_open_steps = 10;
   int drop_closed_steps = 10;
+  // Not in FLARE (0 by default): the chance that a grasp misses. Where the source's gripper first
+  // closes in a segment, the hand is instead carried miss_min_m..miss_max_m sideways (a uniform
+  // horizontal direction; up miss_lift_m, across, down again) with the fingers open and closes there for miss_closed_steps, on
+  // nothing or on the object's edge (both masked, like a perturbation); then, as training targets,
+  // it opens in place for miss_open_steps and the subtask is done again from its start (bridging
+  // at the path speed, its segment re-targeted to where the object is now). At most one miss per
+  // attempt, never in the same attempt as a drop. A push while the fingers close leaves exactly
+  // this: a closed hand beside the object, which no other data show (docs/augmentation.md).
+  double miss_probability = 0.0;
+  double miss_min_m = 0.03;
+  double miss_max_m = 0.10;
+  double miss_lift_m = 0.06;  // how far the hand rises before it moves sideways (and comes down again)
+  int miss_closed_steps = 10;
+  int miss_open_steps = 8;
 };
 
 // INVALID_ARGUMENT naming the field for r outside (0, 180] degrees, t outside (0, 1] m, negative
@@ -150,6 +164,7 @@ struct AttemptResult {
   int perturbation_steps = 0, bridging_steps = 0, task_steps = 0;
   int held_object_corrections = 0;  // segments re-targeted with the held-object correction
   int drops = 0;                     // held objects let go and picked up again (drop_probability)
+  int misses = 0;                    // grasps closed beside the object and done again (miss_probability)
   // Perturbation targets drawn, with the poses they were drawn from (for tests of the bounds).
   std::vector<std::pair<Pose, Pose>> perturbations;
   // Per junction: the first target of the segment, the last waypoint the bridging commanded, and
@@ -198,6 +213,7 @@ struct GenerateSummary {
   int64_t steps = 0;      // control steps simulated over the consumed attempts
   std::map<std::string, int64_t> failures;  // failure reason -> count
   int64_t drops_kept = 0;                     // written demos with a drop and re-grasp (drop_probability)
+  int64_t misses_kept = 0;                    // written demos with a missed grasp done again (miss_probability)
   double efficiency() const { return attempts > 0 ? static_cast<double>(successes) / attempts : 0.0; }
 };
 
