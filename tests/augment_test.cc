@@ -631,6 +631,17 @@ TEST(AugmentAttemptTest, HeldObjectCorrectionAppliesOnlyWhenAskedAndHolding) {
   EXPECT_EQ(p->held_object_corrections, 0);
 }
 
+// [begin, end) of the first run of perturbation (masked) steps in a record; -1s when none ends.
+std::pair<int, int> FirstMaskedRun(const data::EpisodeRecord& rec) {
+  int begin = -1;
+  for (size_t t = 0; t < rec.segment_kind.size(); ++t) {
+    const bool masked = rec.segment_kind[t] == static_cast<int>(data::SegmentKind::kPerturbation);
+    if (masked && begin < 0) begin = static_cast<int>(t);
+    if (!masked && begin >= 0) return {begin, static_cast<int>(t)};
+  }
+  return {-1, -1};
+}
+
 TEST(AugmentAttemptTest, ADropLetsTheHeldObjectGoClosesOnNothingAndGraspsItAgain) {
   AugmentOptions o;
   o.perturb = false;
@@ -648,15 +659,7 @@ TEST(AugmentAttemptTest, ADropLetsTheHeldObjectGoClosesOnNothingAndGraspsItAgain
     const std::vector<int>& grasp = rec.subtask_term_signals.at("grasp");
     // Without perturbation the drop is the only masked run: the carry to a random pose, then the
     // gripper's `run` steps.
-    int begin = -1, end = -1;
-    for (size_t t = 0; t < rec.segment_kind.size(); ++t) {
-      const bool masked = rec.segment_kind[t] == static_cast<int>(data::SegmentKind::kPerturbation);
-      if (masked && begin < 0) begin = static_cast<int>(t);
-      if (!masked && begin >= 0) {
-        end = static_cast<int>(t);
-        break;
-      }
-    }
+    const auto [begin, end] = FirstMaskedRun(rec);
     ASSERT_GE(begin, 1);
     ASSERT_GT(end - begin, run);
     EXPECT_EQ(r->perturbation_steps, end - begin);
@@ -707,15 +710,7 @@ TEST(AugmentAttemptTest, AMissClosesBesideTheObjectOpensAndGraspsAgain) {
     const data::EpisodeRecord& rec = r->record;
     // Without perturbation the miss is the only masked run: the carry sideways with the fingers
     // open, then miss_closed_steps closed, all masked; then the opening, a training target.
-    int begin = -1, end = -1;
-    for (size_t t = 0; t < rec.segment_kind.size(); ++t) {
-      const bool masked = rec.segment_kind[t] == static_cast<int>(data::SegmentKind::kPerturbation);
-      if (masked && begin < 0) begin = static_cast<int>(t);
-      if (!masked && begin >= 0) {
-        end = static_cast<int>(t);
-        break;
-      }
-    }
+    const auto [begin, end] = FirstMaskedRun(rec);
     ASSERT_GE(begin, 1);
     ASSERT_GT(end - begin, o.miss_closed_steps);
     EXPECT_EQ(r->perturbation_steps, end - begin);

@@ -136,14 +136,23 @@ TEST(ShippedModels, ARolloutInjectsItsFaultAtItsStep) {
   EXPECT_EQ(Distance(pushed[3], clean[3]), 0.0);  // nothing differs before the fault
 }
 
+// The shipped set's policy and a task's spec, for rollouts of `adapter` (one episode by default).
+struct ShippedRollout {
+  std::unique_ptr<Policy> policy;
+  absl::StatusOr<sim::TaskSpec> spec;
+  RolloutOptions options;
+};
+ShippedRollout ShippedRolloutOf(const std::string& task, const std::string& adapter) {
+  ShippedRollout r{LoadShipped("vla_lowdim"), sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), task), {}};
+  r.options.adapter_id = adapter;
+  r.options.n = 1;
+  return r;
+}
+
 TEST(ShippedModels, ARolloutRejectsANegativeFaultStepAndAnUnknownObject) {
-  auto policy = LoadShipped("vla_lowdim");
+  auto [policy, spec, o] = ShippedRolloutOf("stack_d0", "stack_d0");
   ASSERT_NE(policy, nullptr);
-  auto spec = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), "stack_d0");
   ASSERT_TRUE(spec.ok()) << spec.status();
-  RolloutOptions o;
-  o.adapter_id = "stack_d0";
-  o.n = 1;
   sim::Fault topple;
   topple.kind = sim::FaultKind::kToppleObject;
   topple.object = "teapot";
@@ -156,12 +165,9 @@ TEST(ShippedModels, ARolloutRejectsANegativeFaultStepAndAnUnknownObject) {
 }
 
 TEST(ShippedModels, ARolloutKicksAHandHeldStillAndRejectsABadKick) {
-  auto policy = LoadShipped("vla_lowdim");
+  auto [policy, spec, o] = ShippedRolloutOf("stack_three_d0", "stack_three_d0");
   ASSERT_NE(policy, nullptr);
-  auto spec = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), "stack_three_d0");
   ASSERT_TRUE(spec.ok()) << spec.status();
-  RolloutOptions o;
-  o.adapter_id = "stack_three_d0";
   o.n = 2;
   o.workers = 2;
   // Held still for 3 steps: the hand pauses that long before every grasp, so each episode is kicked.
