@@ -22,7 +22,7 @@ int Fail(const absl::Status& s) {
 int RunAugment(const std::vector<std::string>& argv) {
   auto args = ParseArgs(argv,
                         {"src", "out", "n", "task", "max-rot-deg", "max-trans-m", "workers", "seed", "attempts",
-                         "max-attempts", "noise", "perturb-prob", "drop-prob", "miss-prob"},
+                         "max-attempts", "noise", "perturb-prob", "drop-prob", "miss-prob", "push-prob"},
                         {"no-perturb", "images", "overwrite", "quiet", "held-object-correction", "held-object-tracking", "clean-labels"});
   if (!args.ok()) return Fail(args.status());
   if (!args->Has("src")) return Fail(absl::InvalidArgumentError("--src SRC.hdf5 is required"));
@@ -41,9 +41,10 @@ int RunAugment(const std::vector<std::string>& argv) {
   auto perturb_prob = args->GetDouble("perturb-prob", 1.0);
   auto drop_prob = args->GetDouble("drop-prob", 0.0);
   auto miss_prob = args->GetDouble("miss-prob", 0.0);
+  auto push_prob = args->GetDouble("push-prob", 0.0);
   for (const absl::Status& s : {n.status(), rot.status(), trans.status(), workers.status(), seed.status(),
                                 attempts.status(), max_attempts.status(), noise.status(), perturb_prob.status(), drop_prob.status(),
-                                miss_prob.status()}) {
+                                miss_prob.status(), push_prob.status()}) {
     if (!s.ok()) return Fail(s);
   }
   if (count_only && args->Has("n")) {
@@ -70,6 +71,7 @@ int RunAugment(const std::vector<std::string>& argv) {
   cfg.options.perturb_probability = *perturb_prob;
   cfg.options.drop_probability = *drop_prob;
   cfg.options.miss_probability = *miss_prob;
+  cfg.options.push_probability = *push_prob;
   cfg.options.images = args->Has("images");
   cfg.options.held_object_correction = args->Has("held-object-correction");
   cfg.options.held_object_tracking = args->Has("held-object-tracking");
@@ -114,6 +116,11 @@ int RunAugment(const std::vector<std::string>& argv) {
                        ? absl::StrFormat(", missed grasps at %.0f%% of grasps (%lld kept demos have one)",
                                          100 * cfg.options.miss_probability,
                                          static_cast<long long>(summary->misses_kept))
+                       : "",
+                   cfg.options.push_probability > 0
+                       ? absl::StrFormat(", mid-segment pushes in %.0f%% of segments (%lld in the kept demos)",
+                                         100 * cfg.options.push_probability,
+                                         static_cast<long long>(summary->pushes_kept))
                        : "")
           .c_str(),
       cfg.workers, summary->wall_s,
@@ -127,7 +134,7 @@ const CommandRegistrar kReg(
     "augment",
     "augment --src SRC.hdf5 --out OUT.hdf5 [--n 500] [--max-rot-deg 45] [--max-trans-m 0.5] [--no-perturb]\n"
     "          [--workers N] [--seed S] [--images] [--overwrite] [--task T] [--attempts K] [--max-attempts M]\n"
-    "          [--held-object-correction] [--held-object-tracking] [--clean-labels] [--perturb-prob P] [--drop-prob P] [--miss-prob P]\n"
+    "          [--held-object-correction] [--held-object-tracking] [--clean-labels] [--perturb-prob P] [--drop-prob P] [--miss-prob P] [--push-prob P]\n"
     "          generate validated demos from MimicGen-format source demos (perturbation & bridging)",
     &RunAugment);
 

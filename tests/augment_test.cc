@@ -731,7 +731,38 @@ TEST(AugmentAttemptTest, AMissClosesBesideTheObjectOpensAndGraspsAgain) {
   EXPECT_GT(regrasped, 0) << "a missed grasp is done again and the task still finishes";
 }
 
-TEST(AugmentOptionsTest, MissOptionsOutOfRangeAreNamed) {
+TEST(AugmentAttemptTest, APushInASegmentCarriesTheHandOffAndBringsItBackToThatStep) {
+  AugmentOptions o;
+  o.perturb = false;
+  o.push_probability = 1.0;
+  auto gen = Generator::Create(StackSource(), o);
+  ASSERT_TRUE(gen.ok()) << gen.status();
+  int finished = 0;
+  for (int i = 0; i < 4; ++i) {
+    auto r = (*gen)->Attempt(41, i);
+    ASSERT_TRUE(r.ok()) << r.status();
+    EXPECT_EQ(r->pushes, static_cast<int>(r->record.src_demo_inds.size())) << "one push in every segment";
+    ASSERT_EQ(r->perturbations.size(), static_cast<size_t>(r->pushes));
+    for (const auto& [X_from, X_pushed] : r->perturbations) {
+      const double dist = (X_pushed.p - X_from.p).norm();
+      EXPECT_GE(dist, o.push_min_m - 1e-9);
+      EXPECT_LE(dist, o.push_max_m + 1e-9);
+      EXPECT_GE(X_pushed.p.z(), X_from.p.z() - 1e-9) << "never pushed down into the table";
+      EXPECT_LT(AngleBetween(X_pushed.q, X_from.q), 1e-9);
+    }
+    // The push is masked and the way back is a training target.
+    const data::EpisodeRecord& rec = r->record;
+    const auto [begin, end] = FirstMaskedRun(rec);
+    ASSERT_GE(begin, 0);
+    ASSERT_LT(static_cast<size_t>(end), rec.segment_kind.size());
+    EXPECT_EQ(rec.segment_kind[end], static_cast<int>(data::SegmentKind::kBridging));
+    EXPECT_EQ(rec.train_mask[end], 1);
+    if (r->success) ++finished;
+  }
+  EXPECT_GT(finished, 0) << "the segment goes on after the way back and the task still finishes";
+}
+
+TEST(AugmentOptionsTest, MissAndPushOptionsOutOfRangeAreNamed) {
   AugmentOptions o;
   o.miss_probability = 1.5;
   EXPECT_THAT(ValidateOptions(o).message(), HasSubstr("miss probability 1.5"));
@@ -743,6 +774,12 @@ TEST(AugmentOptionsTest, MissOptionsOutOfRangeAreNamed) {
   o.miss_min_m = 0.03;
   o.miss_open_steps = 0;
   EXPECT_THAT(ValidateOptions(o).message(), HasSubstr("miss steps"));
+  o.miss_open_steps = 8;
+  o.push_probability = -0.1;
+  EXPECT_THAT(ValidateOptions(o).message(), HasSubstr("push probability -0.1"));
+  o.push_probability = 0.5;
+  o.push_max_m = 0.5;
+  EXPECT_THAT(ValidateOptions(o).message(), HasSubstr("push distances"));
 }
 
 TEST(AugmentAttemptTest, HeldObjectTrackingCorrectsAgainAtEveryStepOfTheSegment) {

@@ -49,6 +49,12 @@ absl::Status ValidateOptions(const AugmentOptions& o) {
   if (!(o.miss_min_m > 0 && o.miss_min_m <= o.miss_max_m && o.miss_max_m <= 0.3)) {
     return bad(absl::StrCat("miss distances ", o.miss_min_m, "..", o.miss_max_m, " m are not 0 < min <= max <= 0.3"));
   }
+  if (!(o.push_probability >= 0 && o.push_probability <= 1)) {
+    return bad(absl::StrCat("push probability ", o.push_probability, " is outside [0, 1]"));
+  }
+  if (!(o.push_min_m > 0 && o.push_min_m <= o.push_max_m && o.push_max_m <= 0.3)) {
+    return bad(absl::StrCat("push distances ", o.push_min_m, "..", o.push_max_m, " m are not 0 < min <= max <= 0.3"));
+  }
   if (o.miss_closed_steps < 1 || o.miss_open_steps < 1) {
     return bad(absl::StrCat("miss steps (closed ", o.miss_closed_steps, ", open ", o.miss_open_steps, ") must be >= 1"));
   }
@@ -359,7 +365,28 @@ absl::StatusOr<AttemptResult> Generator::Attempt(uint64_t seed, int64_t index) {
     res.bridge_ends.push_back({targets.front(), bridge.back(), env.EefPose_W()});
     // The re-targeted segment with the source's gripper commands.
     bool miss_now = false;
+    // The push: at one step of this segment, drawn now (after the segment's own draws).
+    const int push_at = o.push_probability > 0 && std::uniform_real_distribution<double>(0.0, 1.0)(rng) < o.push_probability
+                            ? std::uniform_int_distribution<int>(s, e - 1)(rng)
+                            : -1;
     for (int t = s; t < e; ++t) {
+      if (t == push_at) {
+        ++res.pushes;
+        const Pose X_WE = env.EefPose_W();
+        Eigen::Vector3d dir_W;
+        do {
+          dir_W = Eigen::Vector3d(noise(rng), noise(rng), std::abs(noise(rng)));
+        } while (dir_W.norm() < 1e-9);
+        Pose X_pushed = X_WE;
+        X_pushed.p += std::uniform_real_distribution<double>(o.push_min_m, o.push_max_m)(rng) * dir_W.normalized();
+        res.perturbations.push_back({X_WE, X_pushed});
+        const double g = t > s ? d.gripper_action[t - 1] : last_gripper;
+        if (!run(PathBetween(X_WE, X_pushed, o.path_step_m, o.path_step_rad), g, data::SegmentKind::kPerturbation) ||
+            !run(PathBetween(X_pushed, targets[t - s], o.path_step_m, o.path_step_rad), g, data::SegmentKind::kBridging)) {
+          going = false;
+          break;
+        }
+      }
       // The miss: where the source first closes the fingers, close them beside the object instead,
       // open again and do this subtask over.
       if (o.miss_probability > 0 && !missed && !dropped && !regrasp && t > s && d.gripper_action[t] > 0 &&
@@ -502,6 +529,7 @@ absl::StatusOr<GenerateSummary> Generate(const SourceSet& source, const Generate
       ++sum.successes;
       sum.drops_kept += r->drops;
       sum.misses_kept += r->misses;
+      sum.pushes_kept += r->pushes;
       if (writer) {
         if (auto s = writer->AppendDemo(r->record); !s.ok()) {
           error = s;

@@ -112,6 +112,15 @@ struct AugmentOptions {
   double miss_lift_m = 0.06;  // how far the hand rises before it moves sideways (and comes down again)
   int miss_closed_steps = 10;
   int miss_open_steps = 8;
+  // Not in FLARE (0 by default): the chance that a segment is interrupted by a push. At a step
+  // drawn uniformly within the segment the hand is carried push_min_m..push_max_m along a uniform
+  // direction on the upper half sphere, the gripper as it was (masked, like a perturbation), and
+  // then brought back to that step's target at the path speed (bridging, a training target) and
+  // the segment goes on from there. FLARE perturbs only at the junctions between subtasks; a push
+  // fault lands anywhere in a subtask, where the junction data show no way back (docs/augmentation.md).
+  double push_probability = 0.0;
+  double push_min_m = 0.05;
+  double push_max_m = 0.10;
 };
 
 // INVALID_ARGUMENT naming the field for r outside (0, 180] degrees, t outside (0, 1] m, negative
@@ -165,6 +174,7 @@ struct AttemptResult {
   int held_object_corrections = 0;  // segments re-targeted with the held-object correction
   int drops = 0;                     // held objects let go and picked up again (drop_probability)
   int misses = 0;                    // grasps closed beside the object and done again (miss_probability)
+  int pushes = 0;                    // segments interrupted by a push and resumed (push_probability)
   // Perturbation targets drawn, with the poses they were drawn from (for tests of the bounds).
   std::vector<std::pair<Pose, Pose>> perturbations;
   // Per junction: the first target of the segment, the last waypoint the bridging commanded, and
@@ -214,6 +224,7 @@ struct GenerateSummary {
   std::map<std::string, int64_t> failures;  // failure reason -> count
   int64_t drops_kept = 0;                     // written demos with a drop and re-grasp (drop_probability)
   int64_t misses_kept = 0;                    // written demos with a missed grasp done again (miss_probability)
+  int64_t pushes_kept = 0;                    // mid-segment pushes in the written demos (push_probability)
   double efficiency() const { return attempts > 0 ? static_cast<double>(successes) / attempts : 0.0; }
 };
 
