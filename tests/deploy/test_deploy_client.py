@@ -78,6 +78,9 @@ def test_errors_are_typed_and_carry_the_server_message(evaluated_farm, client_mo
     with pytest.raises(fc.errors.NotFound) as e:
         list(c.run_evaluation("bad2", tasks=["no_such_task"], methods=["retry"], trials=1))
     assert "unknown task 'no_such_task'" in e.value.details
+    with pytest.raises(fc.errors.InvalidArgument) as e:
+        list(c.run_evaluation("bad4", tasks=[TASK], methods=["retry"], trials=1, stall_kick_steps=30, stall_kick_m=0.9))
+    assert "distance_m 0.9 is outside (0, 0.5]" in e.value.details
     with pytest.raises(ValueError, match="unknown method 'magic'"):
         list(c.run_evaluation("bad3", tasks=[TASK], methods=["magic"], trials=1))
     dead = fc.Farm(orchestrator=f"127.0.0.1:{free_port()}", timeout_s=2)

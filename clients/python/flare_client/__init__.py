@@ -175,12 +175,18 @@ class Farm:
 
     # ---- evaluations (orchestrator) ----
     def run_evaluation(self, evaluation_id, tasks, methods=("retry", "oracle"), trials=10, horizon=0, seed=0,
-                       concurrency=0, faults=(), record_videos=False, arbiter_backend="") -> Iterator[Progress]:
-        """Starts (or resumes, for a known id) an evaluation; yields Progress after each episode."""
+                       concurrency=0, faults=(), record_videos=False, arbiter_backend="", stall_kick_steps=0,
+                       stall_kick_m=0.0) -> Iterator[Progress]:
+        """Starts (or resumes, for a known id) an evaluation; yields Progress after each episode.
+
+        stall_kick_steps > 0 turns on stall kicks (not in FLARE; docs/orchestrator.md): a hand held
+        still that many control steps is driven stall_kick_m (0: 0.08 m) off, then the policy plans again.
+        """
         req = orchestrator_pb2.RunEvaluationRequest(
             evaluation_id=evaluation_id, task_ids=list(tasks), methods=[_method(m) for m in methods],
             trials_per_task=trials, base_seed=seed, max_concurrent_episodes=concurrency, horizon_steps=horizon,
-            record_videos=record_videos, arbiter_backend=arbiter_backend)
+            record_videos=record_videos, arbiter_backend=arbiter_backend, stall_kick_still_steps=stall_kick_steps,
+            stall_kick_distance_m=stall_kick_m)
         for f in faults:
             if f.kind not in _FAULTS:
                 raise ValueError(f"unknown fault kind {f.kind!r}; expected one of {', '.join(_FAULTS)}")
