@@ -91,6 +91,23 @@ TEST(StatsTest, McNemarExactPIsTwiceTheBinomialTail) {
   EXPECT_LT(big, 1e-9);
 }
 
+TEST(PoseTest, UpperHalfSphereDirectionsAreUnitUpwardAndUniform) {
+  std::mt19937_64 rng(7);
+  std::normal_distribution<double> n01(0.0, 1.0);
+  Eigen::Vector3d sum = Eigen::Vector3d::Zero();
+  const int n = 20000;
+  for (int i = 0; i < n; ++i) {
+    const Eigen::Vector3d d = UpperHalfSphereDirection(rng, n01);
+    ASSERT_NEAR(d.norm(), 1.0, 1e-12);
+    ASSERT_GE(d.z(), 0.0);
+    sum += d;
+  }
+  // Uniform on the half sphere: the mean of z is 1/2, of x and y 0.
+  EXPECT_NEAR(sum.z() / n, 0.5, 0.01);
+  EXPECT_NEAR(sum.x() / n, 0.0, 0.01);
+  EXPECT_NEAR(sum.y() / n, 0.0, 0.01);
+}
+
 TEST(StatsTest, QuantileInterpolates) {
   EXPECT_DOUBLE_EQ(Quantile({1, 2, 3, 4}, 0.5), 2.5);
   EXPECT_DOUBLE_EQ(Quantile({5}, 0.99), 5);

@@ -373,12 +373,9 @@ absl::StatusOr<AttemptResult> Generator::Attempt(uint64_t seed, int64_t index) {
       if (t == push_at) {
         ++res.pushes;
         const Pose X_WE = env.EefPose_W();
-        Eigen::Vector3d dir_W;
-        do {
-          dir_W = Eigen::Vector3d(noise(rng), noise(rng), std::abs(noise(rng)));
-        } while (dir_W.norm() < 1e-9);
+        const Eigen::Vector3d dir_W = UpperHalfSphereDirection(rng, noise);
         Pose X_pushed = X_WE;
-        X_pushed.p += std::uniform_real_distribution<double>(o.push_min_m, o.push_max_m)(rng) * dir_W.normalized();
+        X_pushed.p += std::uniform_real_distribution<double>(o.push_min_m, o.push_max_m)(rng) * dir_W;
         res.perturbations.push_back({X_WE, X_pushed});
         const double g = t > s ? d.gripper_action[t - 1] : last_gripper;
         if (!run(PathBetween(X_WE, X_pushed, o.path_step_m, o.path_step_rad), g, data::SegmentKind::kPerturbation) ||

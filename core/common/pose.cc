@@ -66,6 +66,14 @@ double AngleBetween(const Eigen::Quaterniond& a, const Eigen::Quaterniond& b) {
   return RotationVectorBetween(a, b).norm();
 }
 
+Eigen::Vector3d UpperHalfSphereDirection(std::mt19937_64& rng, std::normal_distribution<double>& n01) {
+  Eigen::Vector3d d;
+  do {
+    d = Eigen::Vector3d(n01(rng), n01(rng), std::abs(n01(rng)));
+  } while (d.norm() < 1e-9);
+  return d.normalized();
+}
+
 Eigen::Quaterniond QuatFromYaw(double yaw_rad) {
   return Eigen::Quaterniond(Eigen::AngleAxisd(yaw_rad, Eigen::Vector3d::UnitZ()));
 }

@@ -2,6 +2,8 @@
 // X_AB is the pose of frame B measured in frame A; p_AB_A a position; R_AB a rotation.
 #pragma once
 
+#include <random>
+
 #include <Eigen/Geometry>
 
 namespace flare {
@@ -30,6 +32,9 @@ Eigen::Vector3d RotationVectorBetween(const Eigen::Quaterniond& q_from, const Ei
 Eigen::Quaterniond QuatFromRotationVector(const Eigen::Vector3d& w);
 // Angle of the rotation between two orientations, radians in [0, pi].
 double AngleBetween(const Eigen::Quaterniond& a, const Eigen::Quaterniond& b);
+// A unit direction uniform on the upper half sphere (z >= 0), drawn from `rng` through `n01`, a
+// standard normal distribution: three normal draws, z folded up, until the vector is not zero.
+Eigen::Vector3d UpperHalfSphereDirection(std::mt19937_64& rng, std::normal_distribution<double>& n01);
 // Yaw-only rotation about world z.
 Eigen::Quaterniond QuatFromYaw(double yaw_rad);
 // MuJoCo stores quaternions as (w, x, y, z).

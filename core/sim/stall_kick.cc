@@ -51,12 +51,8 @@ bool StallKickDue(const StallKick& kick, const Observation& obs, int kicks_so_fa
 Pose StallKickTarget(const Pose& X_WE, double distance_m, uint64_t episode_seed, int kick_index) {
   std::mt19937_64 rng(SplitMix64(episode_seed ^ (0x57A11C1CULL + static_cast<uint64_t>(kick_index))));
   std::normal_distribution<double> n01(0.0, 1.0);
-  Eigen::Vector3d d_W;
-  do {
-    d_W = Eigen::Vector3d(n01(rng), n01(rng), std::abs(n01(rng)));
-  } while (d_W.norm() < 1e-9);
   Pose X_WT = X_WE;
-  X_WT.p += d_W.normalized() * distance_m;
+  X_WT.p += UpperHalfSphereDirection(rng, n01) * distance_m;
   return X_WT;
 }
 
