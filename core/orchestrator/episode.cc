@@ -318,18 +318,17 @@ absl::StatusOr<EpisodeOutcome> RunEpisode(const EpisodeSpec& spec, const sim::Ta
     }
 
     // A hand held still too long in TASK is kicked off its fixed point, then the policy re-plans.
-    if (fsm.mode() == Mode::kTask && sim::StallKickDue(options.stall_kick, *obs, out.stall_kicks)) {
-      absl::StatusOr<Pose> X_WE = sim::EefPoseOfObservation(*obs);
-      if (!X_WE.ok()) return X_WE.status();
-      kick_target_W = sim::StallKickTarget(*X_WE, options.stall_kick.distance_m, spec.seed, out.stall_kicks);
-      kick_steps = 0;
-      ++out.stall_kicks;
-      (void)fsm.Fire(Trigger::kStalled, step, wall());
-    }
+    const bool kick_due = fsm.mode() == Mode::kTask && sim::StallKickDue(options.stall_kick, *obs, out.stall_kicks);
     std::optional<sim::Action> kick_action;
-    if (fsm.mode() == Mode::kPerturb) {
+    if (kick_due || fsm.mode() == Mode::kPerturb) {
       absl::StatusOr<Pose> X_WE = sim::EefPoseOfObservation(*obs);
       if (!X_WE.ok()) return X_WE.status();
+      if (kick_due) {
+        kick_target_W = sim::StallKickTarget(*X_WE, options.stall_kick.distance_m, spec.seed, out.stall_kicks);
+        kick_steps = 0;
+        ++out.stall_kicks;
+        (void)fsm.Fire(Trigger::kStalled, step, wall());
+      }
       if (kick_steps < options.stall_kick.max_steps) {
         kick_action = sim::StallKickAction(options.stall_kick, *X_WE, kick_target_W);
       }
