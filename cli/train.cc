@@ -12,7 +12,7 @@ namespace {
 
 int RunTrain(const std::vector<std::string>& argv) {
   auto args = ParseArgs(argv,
-                        {"data", "out", "backbone", "adapter", "rank", "alpha", "dropout", "steps", "batch", "lr",
+                        {"data", "out", "backbone", "init", "adapter", "rank", "alpha", "dropout", "steps", "batch", "lr",
                          "seed", "threads", "checkpoint_every", "eval_every", "hidden", "chunk", "max_demos",
                          "instruction", "reset_object", "lr_schedule", "obs_mode", "cameras", "image_size", "near_field_m", "head", "flow_steps", "still_cap_steps"},
                         {"no_resume", "own_action_norm", "object_axes"});
@@ -24,6 +24,7 @@ int RunTrain(const std::vector<std::string>& argv) {
   for (absl::string_view p : absl::StrSplit(args->Get("data"), ',', absl::SkipEmpty())) o.data_paths.emplace_back(p);
   o.out_dir = args->Get("out");
   o.backbone_dir = args->Get("backbone");
+  o.init_dir = args->Get("init");
   o.adapter_name = args->Get("adapter");
   o.instruction = args->Get("instruction");
   o.reset_object = args->Get("reset_object");
@@ -97,10 +98,10 @@ int RunTrain(const std::vector<std::string>& argv) {
 }
 
 const CommandRegistrar kReg("train",
-                            "train --data A.hdf5[,B.hdf5] --out DIR [--backbone DIR --adapter NAME --rank R] [--steps N] [--lr R --lr_schedule constant|cosine]\n"
+                            "train --data A.hdf5[,B.hdf5] --out DIR [--backbone DIR --adapter NAME --rank R | --init DIR] [--steps N] [--lr R --lr_schedule constant|cosine]\n"
                             "                                 [--obs_mode low_dim|rgb --cameras A,B --image_size 84] [--near_field_m 0.02] [--object_axes] [--still_cap_steps 10]\n"
                             "                                 [--head regression|flow --flow_steps 10] [--own_action_norm]\n"
-                            "                                 train the policy backbone, or a LoRA adapter on a frozen backbone",
+                            "                                 train the policy backbone (--init: fine-tune a stored one whole), or a LoRA adapter on a frozen backbone",
                             &RunTrain);
 
 }  // namespace

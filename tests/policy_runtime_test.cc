@@ -198,6 +198,50 @@ TEST_F(TrainedModel, ABackboneWithStillStepsTrainsOnDataWithoutTheKeyAndAsksForI
   EXPECT_THAT(std::string(rgb.status().message()), HasSubstr("still_cap_steps is a low_dim feature"));
 }
 
+TEST_F(TrainedModel, AFineTuneStartsFromTheStoredBackboneAndKeepsItsNormalisation) {
+  // On the backbone's own data a fine-tune starts where the backbone ended, not where a fresh one starts.
+  const std::string dir = Fresh("fine_tune");
+  TrainOptions o = SmallOptions(*data_, dir, 100);
+  o.init_dir = *model_;
+  o.model.hidden = 32;  // ignored: the stored backbone's configuration is the one trained
+  auto r = Train(o);
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_LT(r->first_loss, 0.5 * report_->first_loss) << r->first_loss << " against " << report_->first_loss;
+  EXPECT_EQ(r->trainable_parameters, report_->trainable_parameters);
+  EXPECT_NE(ReadBytes(dir + "/model.safetensors"), ReadBytes(*model_ + "/model.safetensors"));
+  EXPECT_THAT(ReadBytes(dir + "/training_log.json"), HasSubstr(*model_));
+  // On shifted actions it keeps the stored normalisation, where a fresh backbone takes the data's.
+  const std::string shifted_tune = Fresh("fine_tune_shifted"), shifted_fresh = Fresh("fresh_shifted");
+  o = SmallOptions(*shifted_, shifted_tune, 20);
+  o.init_dir = *model_;
+  ASSERT_TRUE(Train(o).ok());
+  o = SmallOptions(*shifted_, shifted_fresh, 20);
+  ASSERT_TRUE(Train(o).ok());
+  auto stored = ParseModelConfig(ReadBytes(*model_ + "/policy_config.json"), *model_);
+  auto tuned = ParseModelConfig(ReadBytes(shifted_tune + "/policy_config.json"), shifted_tune);
+  auto fresh = ParseModelConfig(ReadBytes(shifted_fresh + "/policy_config.json"), shifted_fresh);
+  ASSERT_TRUE(stored.ok() && tuned.ok() && fresh.ok());
+  EXPECT_EQ(tuned->hidden, stored->hidden);
+  EXPECT_EQ(tuned->norm.obs_mean, stored->norm.obs_mean);
+  EXPECT_EQ(tuned->norm.act_mean, stored->norm.act_mean);
+  EXPECT_EQ(tuned->norm.act_std, stored->norm.act_std);
+  EXPECT_NE(fresh->norm.act_mean, stored->norm.act_mean);
+}
+
+TEST_F(TrainedModel, AFineTuneNeedsABackboneModeAndAStoredBackbone) {
+  TrainOptions o = SmallOptions(*data_, Fresh("fine_tune_bad"), 10);
+  o.init_dir = Fresh("no_such_model");
+  auto missing = Train(o);
+  EXPECT_EQ(missing.status().code(), absl::StatusCode::kNotFound);
+  EXPECT_THAT(std::string(missing.status().message()), HasSubstr("no_such_model"));
+  o.init_dir = *model_;
+  o.backbone_dir = *model_;
+  o.adapter_name = "x";
+  auto adapter = Train(o);
+  EXPECT_EQ(adapter.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(adapter.status().message()), HasSubstr("--init is for a backbone"));
+}
+
 TEST_F(TrainedModel, UnknownHeadIsRejectedBeforeAnyWork) {
   TrainOptions o = SmallOptions(*data_, Fresh("bad_head"), 10);
   o.model.head = "diffusion";

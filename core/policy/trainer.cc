@@ -205,6 +205,10 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
   if (o.own_action_norm && !adapter_mode) {
     return absl::InvalidArgumentError("own action normalisation is for adapters (--backbone); a backbone always has its own");
   }
+  if (adapter_mode && !o.init_dir.empty()) {
+    return absl::InvalidArgumentError("--init is for a backbone; an adapter starts from zero on the --backbone it adapts");
+  }
+  const bool fine_tune = !o.init_dir.empty();
   if (adapter_mode && (o.rank < 1 || !(o.alpha > 0))) return absl::InvalidArgumentError("--rank and alpha must be positive");
   if (o.lr_schedule != "constant" && o.lr_schedule != "cosine") {
     return absl::InvalidArgumentError(absl::StrCat("lr schedule must be \"constant\" or \"cosine\", got \"", o.lr_schedule, "\""));
@@ -234,13 +238,15 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
   const double t_start = NowS();
   TrainReport report;
   try {
-    // The network: a new backbone, or the stored one (frozen) with a fresh adapter.
+    // The network: a new backbone, a stored one to fine-tune whole (--init), or a stored one
+    // (frozen) with a fresh adapter.
     ModelConfig config = o.model;
     std::unique_ptr<VlaNet> net;
-    if (adapter_mode) {
-      auto text = ReadFileToString((fs::path(o.backbone_dir) / kModelConfigFile).string());
+    const std::string stored_dir = adapter_mode ? o.backbone_dir : o.init_dir;
+    if (!stored_dir.empty()) {
+      auto text = ReadFileToString((fs::path(stored_dir) / kModelConfigFile).string());
       if (!text.ok()) return text.status();
-      auto c = ParseModelConfig(*text, o.backbone_dir);
+      auto c = ParseModelConfig(*text, stored_dir);
       if (!c.ok()) return c.status();
       config = *c;
     }
@@ -248,11 +254,13 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
     if (auto s = PrepareRgbConfig(&config); !s.ok()) return s;
     if (auto s = LoadData(o, config, &data); !s.ok()) return s;
     const int F = config.FeatureDim(), K = config.chunk, A = config.action_dim;
-    if (!adapter_mode) config.norm = ComputeNormalizer(data.train, F, A);
+    // A fine-tuned backbone keeps its normalisation: the adapters of the backbone it came from
+    // were trained in those units.
+    if (!adapter_mode && !fine_tune) config.norm = ComputeNormalizer(data.train, F, A);
     torch::manual_seed(o.seed);
     net = std::make_unique<VlaNet>(config);
-    if (adapter_mode) {
-      auto w = ReadSafetensors((fs::path(o.backbone_dir) / kModelWeightsFile).string());
+    if (!stored_dir.empty()) {
+      auto w = ReadSafetensors((fs::path(stored_dir) / kModelWeightsFile).string());
       if (!w.ok()) return w.status();
       if (auto s = net->FromSafetensors(*w); !s.ok()) return s;
     }
@@ -427,7 +435,8 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
                       {"batch_size", o.batch_size},      {"lr", o.lr}, {"lr_schedule", o.lr_schedule}, {"seed", o.seed},
                       {"data", o.data_paths},            {"trainable_parameters", report.trainable_parameters},
                       {"rank", adapter_mode ? o.rank : 0}, {"threads", o.num_threads},
-                      {"own_action_norm", adapter_mode && o.own_action_norm}};
+                      {"own_action_norm", adapter_mode && o.own_action_norm},
+                      {"init", o.init_dir}};
     if (auto s = WriteFileAtomically((fs::path(o.out_dir) / "training_log.json").string(), log.dump(1) + "\n"); !s.ok()) return s;
   } catch (const c10::Error& e) {
     return absl::InternalError(absl::StrCat("libtorch: ", e.what_without_backtrace()));

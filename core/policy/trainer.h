@@ -21,6 +21,10 @@ struct TrainOptions {
   std::vector<std::string> data_paths;  // robomimic HDF5 files (FLARE's task_id attribute names the task)
   std::string out_dir;                  // backbone: model dir; adapter: the PEFT adapter dir
   std::string backbone_dir;             // empty: train a backbone; else train an adapter on it
+  // Backbone mode only: start from this backbone's weights, configuration and normalisation
+  // (every weight trained; `model` is ignored) rather than from a fresh network: a fine-tune of
+  // the whole backbone on new data. Empty: a fresh backbone.
+  std::string init_dir;
   std::string adapter_name;             // recorded in the log; required with backbone_dir
   std::string instruction;              // overrides the task's instruction (e.g. a reset skill's)
   std::string reset_object;             // adapter metadata for a reset skill
