@@ -77,7 +77,10 @@ int RunTrain(const std::vector<std::string>& argv) {
     std::fprintf(stderr, "flare train: --data A.hdf5[,B.hdf5] and --out DIR are required\n");
     return 2;
   }
-  Progress progress(o.backbone_dir.empty() ? "train backbone" : "train adapter " + o.adapter_name, o.steps);
+  Progress progress(!o.backbone_dir.empty() ? "train adapter " + o.adapter_name
+                    : o.init_dir.empty()      ? std::string("train backbone")
+                                              : "fine-tune backbone " + o.init_dir,
+                    o.steps);
   o.on_step = [&](int step, int total, double loss, double valid) {
     progress.Update(step, std::isnan(valid) ? absl::StrFormat("loss %.4f", loss)
                                             : absl::StrFormat("loss %.4f valid %.4f", loss, valid));
