@@ -254,8 +254,8 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
     if (auto s = PrepareRgbConfig(&config); !s.ok()) return s;
     if (auto s = LoadData(o, config, &data); !s.ok()) return s;
     const int F = config.FeatureDim(), K = config.chunk, A = config.action_dim;
-    // A fine-tuned backbone keeps its normalisation: the adapters of the backbone it came from
-    // were trained in those units.
+    // A fine-tuned backbone keeps its normalisation: its weights were fitted in those units, and
+    // new statistics would shift every input and target under them.
     if (!adapter_mode && !fine_tune) config.norm = ComputeNormalizer(data.train, F, A);
     torch::manual_seed(o.seed);
     net = std::make_unique<VlaNet>(config);
