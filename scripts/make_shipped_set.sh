@@ -1,61 +1,96 @@
 #!/bin/bash
-# Re-makes the default model set (models/vla_lowdim as shipped since session 16) into OUT_DIR:
-# the hidden-256 backbone on the three tasks' expert demos, the six task adapters on their
-# augmented data with replay of those demos, and the two reset skills. About 2 h for the backbone
-# on one thread, then about 35 min for the eight adapters, two at a time (this 2-core machine).
-# The backbone resumes from its checkpoint when the script is run again.
+# Re-makes the default model set (models/vla_lowdim as shipped since session 20) into OUT_DIR:
+# the session-16 backbone (hidden 256, the three tasks' expert demos), fine-tuned whole on those
+# demos plus the three tasks' retry data; then the six task adapters on their augmented data with
+# replay of the expert demos, and the two reset skills. On this 2-core machine: about 2 h for the
+# session-16 backbone on one thread (skipped when INIT_DIR names one, e.g. commit c1dcff0's
+# models/vla_lowdim), 23 min for the fine-tune, then about 35 min for the eight adapters, two at a
+# time. The session-16 backbone resumes from its checkpoint when the script is run again.
 #
-#   scripts/make_shipped_set.sh OUT_DIR
+#   scripts/make_shipped_set.sh OUT_DIR [INIT_DIR]
 #
-# The data files must exist (docs/results.md, "Models", has the command that makes each one);
-# the cube C reset data is made here if missing. FLARE (default build/bin/flare) picks the binary.
+# The data files must exist (docs/results.md, "Models", has the command that makes each one); the
+# two reset skills' data are made here if missing. FLARE (default build/bin/flare) picks the
+# binary; FT_STEPS and ADAPTER_STEPS (default 10000 and 6000) shorten a smoke run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-OUT=${1:?usage: scripts/make_shipped_set.sh OUT_DIR}
+OUT=${1:?usage: scripts/make_shipped_set.sh OUT_DIR [INIT_DIR]}
+INIT=${2:-}
 F=${FLARE:-build/bin/flare}
+FT_STEPS=${FT_STEPS:-10000}
+ADAPTER_STEPS=${ADAPTER_STEPS:-6000}
 
 EXPERT=(out/op/stack_d0_expert.hdf5 out/op/stack_three_d0_expert.hdf5 out/pol/coffee_d0_expert.hdf5)
-DATA=(out/still/stack_d0.hdf5 out/still/stack_d0_noperturb.hdf5 out/still/stack_three_d0_pp50.hdf5
-      out/still/stack_three_d0_noperturb.hdf5 out/cof/coffee_d0_trk_pp50.hdf5 out/s11/coffee_d0_trk_np.hdf5
-      out/s11/lid/aug.hdf5)
+RETRY=(out/still/stack_d0.hdf5 out/cof/coffee_d0_trk_pp50.hdf5 out/s19/st3_push.hdf5)
+BASE=(out/still/stack_d0_noperturb.hdf5 out/s11/coffee_d0_trk_np.hdf5 out/still/stack_three_d0_noperturb.hdf5)
 missing=0
-for f in "$F" "${EXPERT[@]}" "${DATA[@]}"; do
+for f in "$F" "${EXPERT[@]}" "${RETRY[@]}" "${BASE[@]}"; do
   if [ ! -e "$f" ]; then echo "make_shipped_set: missing $f (docs/results.md, \"Models\", has its command)" >&2; missing=1; fi
 done
+if [ -n "$INIT" ] && [ ! -e "$INIT/model.safetensors" ]; then
+  echo "make_shipped_set: INIT_DIR $INIT holds no model.safetensors" >&2; missing=1
+fi
 [ "$missing" = 0 ] || exit 2
+join() { local IFS=,; echo "$*"; }
 
 mkdir -p "$OUT/adapters"
-echo "== $(date +%T) backbone"
-"$F" train --data "$(IFS=,; echo "${EXPERT[*]}")" --out "$OUT" --steps 50000 --batch 256 --lr 1e-3 \
-  --lr_schedule cosine --hidden 256 --near_field_m 0.02 --still_cap_steps 10 --object_axes --threads 1 \
-  --checkpoint_every 1000
-
-C=out/s16/cubeC
-if [ ! -e "$C/aug.hdf5" ]; then
-  echo "== $(date +%T) cube C reset data"
-  "$F" reset-assets --task stack_three_d0 --synthetic 30 --skill cubeC --out "$C"
-  "$F" reset-demos --task stack_three_d0 --skill cubeC --assets "$C/assets" --n 20 --out "$C/src.hdf5" --overwrite
-  "$F" augment --src "$C/src.hdf5" --out "$C/aug.hdf5" --n 500 --seed 1 --workers 1 --overwrite
+if [ -z "$INIT" ]; then
+  INIT=$OUT/s16_backbone
+  echo "== $(date +%T) session-16 backbone"
+  "$F" train --data "$(join "${EXPERT[@]}")" --out "$INIT" --steps 50000 --batch 256 --lr 1e-3 \
+    --lr_schedule cosine --hidden 256 --near_field_m 0.02 --still_cap_steps 10 --object_axes --threads 1 \
+    --checkpoint_every 1000
 fi
 
-T=(--steps 6000 --batch 256 --lr 1e-3 --lr_schedule cosine --rank 16 --threads 1)
+C=out/s20/cubeC
+L=out/s20/lid
+reset_data() {
+  if [ ! -e "$C/aug.hdf5" ]; then
+    echo "== $(date +%T) cube C reset data"
+    "$F" reset-assets --task stack_three_d0 --synthetic 30 --skill cubeC --out "$C"
+    "$F" reset-demos --task stack_three_d0 --skill cubeC --assets "$C/assets" --n 20 --out "$C/src.hdf5" --overwrite
+    "$F" augment --src "$C/src.hdf5" --out "$C/aug.hdf5" --n 500 --seed 1 --workers 1 --overwrite
+  fi
+  if [ ! -e "$L/aug.hdf5" ]; then
+    echo "== $(date +%T) lid reset data"
+    "$F" reset-assets --task coffee_d0 --synthetic 20 --skill coffee_machine_lid --out "$L"
+    "$F" reset-demos --task coffee_d0 --skill coffee_machine_lid --assets "$L/assets" --n 20 --out "$L/src.hdf5" --overwrite
+    "$F" augment --src "$L/src.hdf5" --out "$L/aug.hdf5" --n 200 --workers 1 --overwrite
+  fi
+}
+
+# The fine-tune on one core while the reset data are made on the other.
+echo "== $(date +%T) fine-tune of $INIT"
+"$F" train --data "$(join "${EXPERT[@]}" "${RETRY[@]}")" --init "$INIT" --out "$OUT" --steps "$FT_STEPS" --batch 256 \
+  --lr 3e-4 --lr_schedule cosine --threads 1 --checkpoint_every 1000 &
+ft=$!
+reset_data > "$OUT/reset_data.log" 2>&1 &
+rd=$!
+status=0
+wait $ft || status=1
+wait $rd || status=1
+if [ "$status" != 0 ]; then echo "make_shipped_set: the fine-tune or the reset data failed; see $OUT/reset_data.log" >&2; exit 1; fi
+rm -rf "$OUT/checkpoint"
+
+T=(--steps "$ADAPTER_STEPS" --batch 256 --lr 1e-3 --lr_schedule cosine --rank 16 --threads 1)
 adapter() {  # NAME DATA [extra flags]
   local name=$1 data=$2
   shift 2
   echo "== $(date +%T) adapter $name"
   "$F" train --data "$data" --backbone "$OUT" --adapter "$name" --out "$OUT/adapters/$name" "${T[@]}" "$@"
+  rm -rf "$OUT/adapters/$name/checkpoint"
 }
 queue_a() {
-  adapter coffee_d0 out/cof/coffee_d0_trk_pp50.hdf5,out/pol/coffee_d0_expert.hdf5
-  adapter stack_three_d0 out/still/stack_three_d0_pp50.hdf5,out/op/stack_three_d0_expert.hdf5
+  adapter stack_three_d0 out/s19/st3_push.hdf5,out/op/stack_three_d0_expert.hdf5
   adapter stack_d0 out/still/stack_d0.hdf5,out/op/stack_d0_expert.hdf5
-  adapter coffee_d0_reset_coffee_machine_lid out/s11/lid/aug.hdf5 --reset_object coffee_machine_lid \
+  adapter coffee_d0 out/cof/coffee_d0_trk_pp50.hdf5,out/pol/coffee_d0_expert.hdf5
+  adapter coffee_d0_reset_coffee_machine_lid "$L/aug.hdf5" --reset_object coffee_machine_lid \
     --instruction "reset the coffee machine: open the lid" --own_action_norm
 }
 queue_b() {
-  adapter coffee_d0_noperturb out/s11/coffee_d0_trk_np.hdf5,out/pol/coffee_d0_expert.hdf5
   adapter stack_three_d0_noperturb out/still/stack_three_d0_noperturb.hdf5,out/op/stack_three_d0_expert.hdf5
   adapter stack_d0_noperturb out/still/stack_d0_noperturb.hdf5,out/op/stack_d0_expert.hdf5
+  adapter coffee_d0_noperturb out/s11/coffee_d0_trk_np.hdf5,out/pol/coffee_d0_expert.hdf5
   adapter stack_three_d0_reset_cubeC "$C/aug.hdf5" --reset_object cubeC \
     --instruction "reset the blue cube: set it flat on the table within reach"
 }
