@@ -5,7 +5,8 @@
 # replay of the expert demos, and the two reset skills. On this 2-core machine: about 2 h for the
 # session-16 backbone on one thread (skipped when INIT_DIR names one, e.g. commit c1dcff0's
 # models/vla_lowdim), 23 min for the fine-tune, then about 35 min for the eight adapters, two at a
-# time. The session-16 backbone resumes from its checkpoint when the script is run again.
+# time. The session-16 backbone and the fine-tune resume from their checkpoints when the script is
+# run again (OUT_DIR/checkpoint is left in place: leave it out when the set is copied to models/).
 #
 #   scripts/make_shipped_set.sh OUT_DIR [INIT_DIR]
 #
@@ -70,7 +71,6 @@ status=0
 wait $ft || status=1
 wait $rd || status=1
 if [ "$status" != 0 ]; then echo "make_shipped_set: the fine-tune or the reset data failed; see $OUT/reset_data.log" >&2; exit 1; fi
-rm -rf "$OUT/checkpoint"
 
 T=(--steps "$ADAPTER_STEPS" --batch 256 --lr 1e-3 --lr_schedule cosine --rank 16 --threads 1)
 adapter() {  # NAME DATA [extra flags]
