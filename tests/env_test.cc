@@ -100,6 +100,47 @@ TEST(EnvTest, APodStandingOnItsTopIsObservedTheRightWayUp) {
   EXPECT_LT(AngleBetween(observed_q(), turned(M_PI / 2 + 0.3).q), 1e-6);
 }
 
+// The angle between two orientations, up to quarter turns of the second about its own z axis.
+double QuarterTurnsApart(const Eigen::Quaterniond& a, const Eigen::Quaterniond& b) {
+  double best = M_PI;
+  for (int k = 0; k < 4; ++k) {
+    best = std::min(best, AngleBetween(a, b * Eigen::Quaterniond(Eigen::AngleAxisd(k * M_PI / 2, Eigen::Vector3d::UnitZ()))));
+  }
+  return best;
+}
+
+// A cube is alike on every face: lying on another face it is observed resting on its bottom one,
+// its heading that of its faces (up to a quarter turn); resting on its bottom or tilted less than
+// 45 degrees, as it is.
+TEST(EnvTest, ACubeLyingOnAnotherFaceIsObservedRestingOnItsBottom) {
+  auto env = MakeEnv("stack_three_d0");
+  ASSERT_TRUE(env->Reset(5).ok());
+  const Pose flat = env->ObjectPose_W("cubeC");
+  auto observed_q = [&] {
+    const std::vector<double> q = env->Observe(false).low_dim.at("cubeC_quat");  // x, y, z, w
+    return Eigen::Quaterniond(q[3], q[0], q[1], q[2]);
+  };
+  ASSERT_LT(AngleBetween(observed_q(), flat.q), 1e-6);
+  const auto turned = [&](const Eigen::Vector3d& body_axis, double angle_rad) {
+    return Pose{flat.p, flat.q * Eigen::Quaterniond(Eigen::AngleAxisd(angle_rad, body_axis))};
+  };
+  SetObjectPose(*env, "cubeC", turned(Eigen::Vector3d::UnitX(), 0.3));  // tilted 17 degrees
+  EXPECT_LT(AngleBetween(observed_q(), turned(Eigen::Vector3d::UnitX(), 0.3).q), 1e-6);
+  for (const Eigen::Vector3d& axis : {Eigen::Vector3d::UnitX(), Eigen::Vector3d::UnitY()}) {
+    for (double angle_rad : {M_PI / 2, -M_PI / 2, M_PI}) {
+      SetObjectPose(*env, "cubeC", turned(axis, angle_rad));  // on a side face, or on its top
+      EXPECT_GT(AngleBetween(env->ObjectPose_W("cubeC").q, flat.q), 1.5);  // the true pose is unchanged
+      EXPECT_LT(QuarterTurnsApart(observed_q(), flat.q), 1e-6) << axis.transpose() << " " << angle_rad;
+    }
+  }
+  // On its side and turned about the up axis: observed flat, with the heading turned alike.
+  const Pose yawed{flat.p, Eigen::Quaterniond(Eigen::AngleAxisd(0.4, Eigen::Vector3d::UnitZ())) * flat.q};
+  SetObjectPose(*env, "cubeC", Pose{flat.p, yawed.q * Eigen::Quaterniond(Eigen::AngleAxisd(M_PI / 2, Eigen::Vector3d::UnitY()))});
+  EXPECT_LT(QuarterTurnsApart(observed_q(), yawed.q), 1e-6);
+  const std::vector<double> slot = env->Observe(false).low_dim.at("object");  // cube C's slot: the third
+  EXPECT_LT(QuarterTurnsApart(Eigen::Quaterniond(slot[20], slot[17], slot[18], slot[19]), yawed.q), 1e-6);
+}
+
 // The home grip site comes from the arm alone (no task scene), and it is where the grip site of
 // every task's model is with the arm's joints set to home: the arm's base is the same in all tasks.
 TEST(EnvTest, TheHomeGripSiteOfTheArmAloneIsEveryTasksHome) {

@@ -22,6 +22,7 @@
 #include "core/policy/runner.h"
 #include "core/policy/safetensors.h"
 #include "core/policy/trainer.h"
+#include "nlohmann/json.hpp"
 #include "tests/tools/policy_fixture.h"
 
 namespace flare::policy {
@@ -100,7 +101,8 @@ TEST_F(TrainedModel, TrainingDrivesTheLossDownAndFitsTheData) {
 TEST_F(TrainedModel, SameSeedGivesTheSameModelAndResumeContinuesExactly) {
   const std::string a = Fresh("det_a"), b = Fresh("det_b");
   TrainOptions o = SmallOptions(*data_, a, 200);
-  ASSERT_TRUE(Train(o).ok());
+  auto whole = Train(o);
+  ASSERT_TRUE(whole.ok());
   o.out_dir = b;
   o.steps = 100;  // stop half-way (a checkpoint at 100) ...
   ASSERT_TRUE(Train(o).ok());
@@ -110,6 +112,27 @@ TEST_F(TrainedModel, SameSeedGivesTheSameModelAndResumeContinuesExactly) {
   ASSERT_TRUE(r.ok());
   EXPECT_EQ(r->resumed_from, 100);
   EXPECT_EQ(ReadBytes(a + "/model.safetensors"), ReadBytes(b + "/model.safetensors"));
+  // The resumed run reports the whole run's losses, not those of its second half.
+  EXPECT_DOUBLE_EQ(r->first_loss, whole->first_loss);
+  EXPECT_DOUBLE_EQ(r->final_loss, whole->final_loss);
+}
+
+// A resume with no steps left keeps the finished run's figures in training_log.json.
+TEST_F(TrainedModel, AResumeWithNoStepsLeftKeepsTheRunsLossFigures) {
+  const std::string dir = Fresh("no_steps_left");
+  TrainOptions o = SmallOptions(*data_, dir, 120);
+  auto first = Train(o);
+  ASSERT_TRUE(first.ok()) << first.status();
+  o.resume = true;
+  auto again = Train(o);
+  ASSERT_TRUE(again.ok()) << again.status();
+  EXPECT_EQ(again->resumed_from, 120);
+  EXPECT_GT(first->first_loss, 0);
+  EXPECT_DOUBLE_EQ(again->first_loss, first->first_loss);
+  EXPECT_DOUBLE_EQ(again->final_loss, first->final_loss);
+  const auto log = nlohmann::json::parse(ReadBytes(dir + "/training_log.json"));
+  EXPECT_DOUBLE_EQ(log.at("first_loss").get<double>(), first->first_loss);
+  EXPECT_DOUBLE_EQ(log.at("final_loss").get<double>(), first->final_loss);
 }
 
 TEST_F(TrainedModel, UnknownLearningRateScheduleIsRejected) {

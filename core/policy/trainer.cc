@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <deque>
 #include <cmath>
 #include <filesystem>
 #include <limits>
@@ -311,11 +312,19 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
     fs::create_directories(o.out_dir);
     const fs::path ckpt = fs::path(o.out_dir) / "checkpoint";
     int start_step = 0;
+    // The run's loss figures: the first and the last kLossWindow training losses of the whole run,
+    // kept in the checkpoint so that a resumed run (even one with no steps left) reports the run's.
+    constexpr size_t kLossWindow = 100;
+    std::vector<double> head_losses;
+    std::deque<double> tail_losses;
     if (o.resume && fs::exists(ckpt / "state.json")) {
       auto st = ReadFileToString((ckpt / "state.json").string());
       if (!st.ok()) return st.status();
       const json j = json::parse(*st);
       start_step = j.at("step").get<int>();
+      head_losses = j.value("head_losses", std::vector<double>{});
+      const auto tail = j.value("tail_losses", std::vector<double>{});
+      tail_losses.assign(tail.begin(), tail.end());
       auto params = ReadSafetensors((ckpt / "trainable.safetensors").string());
       if (!params.ok()) return params.status();
       torch::NoGradGuard g;
@@ -380,7 +389,11 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
       const std::string opt_tmp = (ckpt / "optimizer.pt.tmp").string();
       torch::save(optimizer, opt_tmp);
       fs::rename(opt_tmp, ckpt / "optimizer.pt");
-      return WriteFileAtomically((ckpt / "state.json").string(), json({{"step", step}, {"seed", o.seed}}).dump() + "\n");
+      const json state = {{"step", step},
+                          {"seed", o.seed},
+                          {"head_losses", head_losses},
+                          {"tail_losses", std::vector<double>(tail_losses.begin(), tail_losses.end())}};
+      return WriteFileAtomically((ckpt / "state.json").string(), state.dump() + "\n");
     };
 
     report.train_samples = data.train.samples.size();
@@ -388,7 +401,6 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
     report.train_demos = data.train.demos;
     report.valid_demos = data.valid.demos;
     double last_valid = std::numeric_limits<double>::quiet_NaN();
-    std::vector<double> losses;
     const auto& ts = data.train.samples;
     for (int step = start_step; step < o.steps; ++step) {
       // Batches and dropout depend only on (seed, step), so a resumed run continues exactly.
@@ -409,22 +421,23 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
       loss.backward();
       optimizer.step();
       const double lv = loss.item<double>();
-      losses.push_back(lv);
+      if (head_losses.size() < kLossWindow) head_losses.push_back(lv);
+      tail_losses.push_back(lv);
+      if (tail_losses.size() > kLossWindow) tail_losses.pop_front();
       if ((step + 1) % o.eval_every == 0 || step + 1 == o.steps) last_valid = valid_loss();
       if (o.on_step) o.on_step(step + 1, o.steps, lv, last_valid);
       if ((step + 1) % o.checkpoint_every == 0 || step + 1 == o.steps) {
         if (auto s = save(step + 1); !s.ok()) return s;
       }
     }
-    auto mean_of = [&](size_t from, size_t to) {
+    auto mean_of = [](auto begin, auto end) {
       double s = 0;
-      for (size_t i = from; i < to; ++i) s += losses[i];
-      return to > from ? s / (to - from) : 0.0;
+      for (auto it = begin; it != end; ++it) s += *it;
+      return end > begin ? s / (end - begin) : std::numeric_limits<double>::quiet_NaN();
     };
-    const size_t n = losses.size(), w = std::min<size_t>(100, n);
     report.steps = o.steps;
-    report.first_loss = mean_of(0, w);
-    report.final_loss = mean_of(n - w, n);
+    report.first_loss = mean_of(head_losses.begin(), head_losses.end());
+    report.final_loss = mean_of(tail_losses.begin(), tail_losses.end());
     report.valid_loss = std::isnan(last_valid) ? valid_loss() : last_valid;
     report.seconds = NowS() - t_start;
     const json log = {{"steps", report.steps},           {"resumed_from", report.resumed_from},

@@ -56,7 +56,9 @@ struct TrainReport {
   int resumed_from = 0;
   int64_t train_samples = 0, valid_samples = 0;
   int train_demos = 0, valid_demos = 0;
-  double first_loss = 0, final_loss = 0;  // training loss, mean of the first / last 100 steps
+  // Training loss, mean of the whole run's first / last 100 steps (a resumed run's too, from its
+  // checkpoint; NaN where the checkpoint predates that and no step was run).
+  double first_loss = 0, final_loss = 0;
   double valid_loss = 0;                  // at the end
   double seconds = 0;
   int64_t trainable_parameters = 0;

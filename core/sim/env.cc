@@ -90,6 +90,37 @@ const char* FaultKindName(FaultKind kind) {
   return "unknown";
 }
 
+namespace {
+
+// A cube's orientation turned by the one symmetry of the cube that brings the body axis nearest
+// the world's up to the body's own z axis: the identity for a cube resting on its bottom face or
+// tilted less than 45 degrees off it, so a cube that fell on another face is observed as every cube
+// of the policies' data was (their raw quaternions put it far outside the data's statistics).
+Eigen::Quaterniond CubeRestingOnItsBottom(const Eigen::Quaterniond& q_WB) {
+  const Eigen::Matrix3d R = q_WB.toRotationMatrix();
+  int up_axis = 2;
+  double up = R(2, 2);
+  for (int i = 0; i < 3; ++i) {
+    for (double sign : {1.0, -1.0}) {
+      if (sign * R(2, i) > up) {
+        up = sign * R(2, i);
+        up_axis = sign > 0 ? i : i + 3;  // 3..5: the axis pointing down
+      }
+    }
+  }
+  if (up_axis == 2) return q_WB;
+  Eigen::Quaterniond S;  // in the body frame: takes the body z axis to the axis that points up
+  if (up_axis == 5) {
+    S = Eigen::AngleAxisd(M_PI, Eigen::Vector3d::UnitX());
+  } else {
+    const Eigen::Vector3d to = (up_axis < 3 ? 1.0 : -1.0) * Eigen::Vector3d::Unit(up_axis % 3);
+    S = Eigen::AngleAxisd(M_PI / 2, Eigen::Vector3d::UnitZ().cross(to).normalized());
+  }
+  return (q_WB * S).normalized();
+}
+
+}  // namespace
+
 struct Env::Impl : public SceneQuery {
   TaskSpec spec;
   EnvOptions options;
@@ -550,6 +581,7 @@ Observation Env::Observe(bool with_images) const {
     if (obj.ends_alike && (X.q * Eigen::Vector3d::UnitZ()).z() < -std::cos(25 * M_PI / 180)) {
       X.q = (X.q * Eigen::Quaterniond(Eigen::AngleAxisd(M_PI, Eigen::Vector3d::UnitX()))).normalized();
     }
+    if (obj.faces_alike) X.q = CubeRestingOnItsBottom(X.q);
     o.low_dim[obj.name + "_pos"] = {X.p.x(), X.p.y(), X.p.z()};
     o.low_dim[obj.name + "_quat"] = xyzw(X.q);
     all.insert(all.end(), {X.p.x(), X.p.y(), X.p.z(), X.q.x(), X.q.y(), X.q.z(), X.q.w()});

@@ -128,6 +128,12 @@ std::string Cube(const std::string& name, double half_m, const std::string& rgba
       name, name, name, half_m, half_m, half_m, rgba, kObjectPhysics);
 }
 
+ObjectInfo CubeInfo(const std::string& name, double half_m) {
+  ObjectInfo info{name, half_m * M_SQRT2, half_m};
+  info.faces_alike = true;
+  return info;
+}
+
 std::string CoffeeXml() {
   std::ostringstream xml;
   const std::string machine_physics =
@@ -305,12 +311,12 @@ BuiltModel BuildModel(const TaskSpec& spec) {
   switch (spec.kind) {
     case TaskKind::kStack:
       xml << Cube("cubeA", 0.02, "0.85 0.15 0.15 1") << Cube("cubeB", 0.025, "0.15 0.75 0.2 1");
-      out.objects = {{"cubeA", 0.02 * M_SQRT2, 0.02}, {"cubeB", 0.025 * M_SQRT2, 0.025}};
+      out.objects = {CubeInfo("cubeA", 0.02), CubeInfo("cubeB", 0.025)};
       break;
     case TaskKind::kStackThree:
       xml << Cube("cubeA", 0.02, "0.85 0.15 0.15 1") << Cube("cubeB", 0.025, "0.15 0.75 0.2 1")
           << Cube("cubeC", 0.02, "0.15 0.3 0.9 1");
-      out.objects = {{"cubeA", 0.02 * M_SQRT2, 0.02}, {"cubeB", 0.025 * M_SQRT2, 0.025}, {"cubeC", 0.02 * M_SQRT2, 0.02}};
+      out.objects = {CubeInfo("cubeA", 0.02), CubeInfo("cubeB", 0.025), CubeInfo("cubeC", 0.02)};
       break;
     case TaskKind::kCoffee:
       xml << CoffeeXml();

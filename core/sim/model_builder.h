@@ -20,6 +20,9 @@ struct ObjectInfo {
   // Alike end to end (the pod, a plain prism): standing on its top it is observed the right way up
   // (Env::Observe), as a camera would see it; its true pose (Env::ObjectPose_W) is unchanged.
   bool ends_alike = false;
+  // Alike on every face (a cube): lying on another face it is observed as the same cube resting
+  // on its bottom face (Env::Observe); its true pose is unchanged.
+  bool faces_alike = false;
 };
 
 struct BuiltModel {
