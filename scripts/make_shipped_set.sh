@@ -12,7 +12,8 @@
 #
 # The data files must exist (docs/results.md, "Models", has the command that makes each one); the
 # two reset skills' data are made here if missing. FLARE (default build/bin/flare) picks the
-# binary; FT_STEPS and ADAPTER_STEPS (default 10000 and 6000) shorten a smoke run.
+# binary; FT_STEPS and ADAPTER_STEPS (default 10000 and 6000), RESET_DIR and RESET_AUG_N shorten a
+# smoke run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:?usage: scripts/make_shipped_set.sh OUT_DIR [INIT_DIR]}
@@ -21,9 +22,19 @@ F=${FLARE:-build/bin/flare}
 FT_STEPS=${FT_STEPS:-10000}
 ADAPTER_STEPS=${ADAPTER_STEPS:-6000}
 
-EXPERT=(out/op/stack_d0_expert.hdf5 out/op/stack_three_d0_expert.hdf5 out/pol/coffee_d0_expert.hdf5)
-RETRY=(out/still/stack_d0.hdf5 out/cof/coffee_d0_trk_pp50.hdf5 out/s19/st3_push.hdf5)
-BASE=(out/still/stack_d0_noperturb.hdf5 out/s11/coffee_d0_trk_np.hdf5 out/still/stack_three_d0_noperturb.hdf5)
+# Each task's expert demos, retry data (perturbation & bridging) and base data (the same
+# generator without perturbation).
+declare -A EXPERT=([stack_d0]=out/op/stack_d0_expert.hdf5 [stack_three_d0]=out/op/stack_three_d0_expert.hdf5
+                   [coffee_d0]=out/pol/coffee_d0_expert.hdf5)
+declare -A RETRY=([stack_d0]=out/still/stack_d0.hdf5 [stack_three_d0]=out/s19/st3_push.hdf5
+                  [coffee_d0]=out/cof/coffee_d0_trk_pp50.hdf5)
+declare -A BASE=([stack_d0]=out/still/stack_d0_noperturb.hdf5 [stack_three_d0]=out/still/stack_three_d0_noperturb.hdf5
+                 [coffee_d0]=out/s11/coffee_d0_trk_np.hdf5)
+# The two reset skills' data: made here when missing; RESET_DIR and RESET_AUG_N (the augmented
+# demos per skill, default 500 for cube C and 200 for the lid) shorten a smoke run.
+RESET_DIR=${RESET_DIR:-out/s20}
+C=$RESET_DIR/cubeC
+L=$RESET_DIR/lid
 missing=0
 for f in "$F" "${EXPERT[@]}" "${RETRY[@]}" "${BASE[@]}"; do
   if [ ! -e "$f" ]; then echo "make_shipped_set: missing $f (docs/results.md, \"Models\", has its command)" >&2; missing=1; fi
@@ -38,31 +49,31 @@ mkdir -p "$OUT/adapters"
 if [ -z "$INIT" ]; then
   INIT=$OUT/s16_backbone
   echo "== $(date +%T) session-16 backbone"
-  "$F" train --data "$(join "${EXPERT[@]}")" --out "$INIT" --steps 50000 --batch 256 --lr 1e-3 \
+  "$F" train --data "$(join "${EXPERT[stack_d0]}" "${EXPERT[stack_three_d0]}" "${EXPERT[coffee_d0]}")" --out "$INIT" --steps 50000 --batch 256 --lr 1e-3 \
     --lr_schedule cosine --hidden 256 --near_field_m 0.02 --still_cap_steps 10 --object_axes --threads 1 \
     --checkpoint_every 1000
 fi
 
-C=out/s20/cubeC
-L=out/s20/lid
+skill_data() {  # DIR TASK SKILL SYNTHETIC_FAILURES AUGMENTED_N [augment flags]
+  local dir=$1 task=$2 skill=$3 synthetic=$4 n=$5
+  shift 5
+  [ -e "$dir/aug.hdf5" ] && return 0
+  echo "== $(date +%T) $skill reset data"
+  "$F" reset-assets --task "$task" --synthetic "$synthetic" --skill "$skill" --out "$dir"
+  "$F" reset-demos --task "$task" --skill "$skill" --assets "$dir/assets" --n 20 --out "$dir/src.hdf5" --overwrite
+  "$F" augment --src "$dir/src.hdf5" --out "$dir/aug.hdf5" --n "$n" --workers 1 --overwrite "$@"
+}
 reset_data() {
-  if [ ! -e "$C/aug.hdf5" ]; then
-    echo "== $(date +%T) cube C reset data"
-    "$F" reset-assets --task stack_three_d0 --synthetic 30 --skill cubeC --out "$C"
-    "$F" reset-demos --task stack_three_d0 --skill cubeC --assets "$C/assets" --n 20 --out "$C/src.hdf5" --overwrite
-    "$F" augment --src "$C/src.hdf5" --out "$C/aug.hdf5" --n 500 --seed 1 --workers 1 --overwrite
-  fi
-  if [ ! -e "$L/aug.hdf5" ]; then
-    echo "== $(date +%T) lid reset data"
-    "$F" reset-assets --task coffee_d0 --synthetic 20 --skill coffee_machine_lid --out "$L"
-    "$F" reset-demos --task coffee_d0 --skill coffee_machine_lid --assets "$L/assets" --n 20 --out "$L/src.hdf5" --overwrite
-    "$F" augment --src "$L/src.hdf5" --out "$L/aug.hdf5" --n 200 --workers 1 --overwrite
-  fi
+  skill_data "$C" stack_three_d0 cubeC 30 "${RESET_AUG_N:-500}" --seed 1
+  # The lid's recorded command gave augment no --seed (its default, 0).
+  skill_data "$L" coffee_d0 coffee_machine_lid 20 "${RESET_AUG_N:-200}"
 }
 
 # The fine-tune on one core while the reset data are made on the other.
 echo "== $(date +%T) fine-tune of $INIT"
-"$F" train --data "$(join "${EXPERT[@]}" "${RETRY[@]}")" --init "$INIT" --out "$OUT" --steps "$FT_STEPS" --batch 256 \
+FT_DATA=("${EXPERT[stack_d0]}" "${EXPERT[stack_three_d0]}" "${EXPERT[coffee_d0]}"
+         "${RETRY[stack_d0]}" "${RETRY[coffee_d0]}" "${RETRY[stack_three_d0]}")  # the order of the shipped run
+"$F" train --data "$(join "${FT_DATA[@]}")" --init "$INIT" --out "$OUT" --steps "$FT_STEPS" --batch 256 \
   --lr 3e-4 --lr_schedule cosine --threads 1 --checkpoint_every 1000 &
 ft=$!
 reset_data > "$OUT/reset_data.log" 2>&1 &
@@ -80,17 +91,23 @@ adapter() {  # NAME DATA [extra flags]
   "$F" train --data "$data" --backbone "$OUT" --adapter "$name" --out "$OUT/adapters/$name" "${T[@]}" "$@"
   rm -rf "$OUT/adapters/$name/checkpoint"
 }
+task_adapter() {  # TASK: on its retry data with replay of its expert demos
+  adapter "$1" "${RETRY[$1]},${EXPERT[$1]}"
+}
+base_adapter() {  # TASK: on its base data with replay of its expert demos
+  adapter "$1_noperturb" "${BASE[$1]},${EXPERT[$1]}"
+}
 queue_a() {
-  adapter stack_three_d0 out/s19/st3_push.hdf5,out/op/stack_three_d0_expert.hdf5
-  adapter stack_d0 out/still/stack_d0.hdf5,out/op/stack_d0_expert.hdf5
-  adapter coffee_d0 out/cof/coffee_d0_trk_pp50.hdf5,out/pol/coffee_d0_expert.hdf5
+  task_adapter stack_three_d0
+  task_adapter stack_d0
+  task_adapter coffee_d0
   adapter coffee_d0_reset_coffee_machine_lid "$L/aug.hdf5" --reset_object coffee_machine_lid \
     --instruction "reset the coffee machine: open the lid" --own_action_norm
 }
 queue_b() {
-  adapter stack_three_d0_noperturb out/still/stack_three_d0_noperturb.hdf5,out/op/stack_three_d0_expert.hdf5
-  adapter stack_d0_noperturb out/still/stack_d0_noperturb.hdf5,out/op/stack_d0_expert.hdf5
-  adapter coffee_d0_noperturb out/s11/coffee_d0_trk_np.hdf5,out/pol/coffee_d0_expert.hdf5
+  base_adapter stack_three_d0
+  base_adapter stack_d0
+  base_adapter coffee_d0
   adapter stack_three_d0_reset_cubeC "$C/aug.hdf5" --reset_object cubeC \
     --instruction "reset the blue cube: set it flat on the table within reach"
 }
