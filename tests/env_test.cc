@@ -141,6 +141,20 @@ TEST(EnvTest, ACubeLyingOnAnotherFaceIsObservedRestingOnItsBottom) {
   EXPECT_LT(QuarterTurnsApart(Eigen::Quaterniond(slot[20], slot[17], slot[18], slot[19]), yawed.q), 1e-6);
 }
 
+// The oracle calls cube C tilted only once it rests tilted: not while it falls.
+TEST(EnvTest, ACubeFallingTiltedIsNoTiltedCubeUntilItRests) {
+  auto env = MakeEnv("stack_three_d0");
+  ASSERT_TRUE(env->Reset(5).ok());
+  const Pose flat = env->ObjectPose_W("cubeC");
+  const Pose tilted_in_air{flat.p + Eigen::Vector3d(0, 0, 0.1),
+                           flat.q * Eigen::Quaterniond(Eigen::AngleAxisd(0.6, Eigen::Vector3d::UnitX()))};
+  SetObjectPose(*env, "cubeC", tilted_in_air);  // still: set, not yet moving
+  EXPECT_TRUE(env->OodPredicates().at("cubeC_tilted"));
+  ASSERT_TRUE(env->Step(kHold).ok());  // falling, about 0.5 m/s after one control step
+  EXPECT_GT(AngleBetween(env->ObjectPose_W("cubeC").q, flat.q), 0.5);
+  EXPECT_FALSE(env->OodPredicates().at("cubeC_tilted"));
+}
+
 // The home grip site comes from the arm alone (no task scene), and it is where the grip site of
 // every task's model is with the arm's joints set to home: the arm's base is the same in all tasks.
 TEST(EnvTest, TheHomeGripSiteOfTheArmAloneIsEveryTasksHome) {

@@ -28,6 +28,8 @@ class FakeScene : public SceneQuery {
     return contacts.count({a, b}) || contacts.count({b, a});
   }
   double LidAngle_rad() const override { return lid_rad; }
+  bool AtRest(const std::string& o) const override { return moving.count(o) == 0; }
+  std::set<std::string> moving;
   void Put(const std::string& o, double x, double y, double z, Eigen::Quaterniond q = Eigen::Quaterniond::Identity()) {
     poses[o] = Pose{Eigen::Vector3d(x, y, z), q};
   }
@@ -66,6 +68,9 @@ TEST(TaskLogicTest, StackThreeTiltedCubeIsOod) {
   s.Put("cubeB", 0.1, 0, 0.825);
   s.Put("cubeC", -0.1, 0, 0.83, Tilt(0.6));
   EXPECT_TRUE(TaskOodPredicates(TaskKind::kStackThree, s).at("cubeC_tilted"));
+  s.moving.insert("cubeC");  // still tumbling: not yet a failure
+  EXPECT_FALSE(TaskOodPredicates(TaskKind::kStackThree, s).at("cubeC_tilted"));
+  s.moving.clear();
   s.Put("cubeC", -0.1, 0, 0.82, Tilt(M_PI / 2));  // on another face: flat again
   EXPECT_FALSE(TaskOodPredicates(TaskKind::kStackThree, s).at("cubeC_tilted"));
   s.Put("cubeC", -0.1, 0, 0.3);

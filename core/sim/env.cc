@@ -202,6 +202,12 @@ struct Env::Impl : public SceneQuery {
     return false;
   }
   double LidAngle_rad() const override { return lid_qpos >= 0 ? d->qpos[lid_qpos] : 0.0; }
+  bool AtRest(const std::string& object) const override {
+    auto it = free_dof_of.find(object);
+    if (it == free_dof_of.end()) return true;  // fixed to the world
+    const Eigen::Map<const Eigen::Vector3d> v(d->qvel + it->second), w(d->qvel + it->second + 3);
+    return v.norm() < kAtRestSpeed_mps && w.norm() < kAtRestTurn_radps;
+  }
 
   // ---- helpers ------------------------------------------------------------------------
   // Clears the simulation state, then sets the arm to its home pose plus N(0, 0.02 rad) per joint

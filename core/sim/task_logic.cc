@@ -185,7 +185,9 @@ std::map<std::string, bool> TaskOodPredicates(TaskKind kind, const SceneQuery& s
     case TaskKind::kStackThree: {
       const Pose c = s.ObjectPose_W("cubeC");
       const bool held = s.IsGrasping("cubeC");
-      out["cubeC_tilted"] = !held && OnTable(c) && BoxTiltFromFlat_rad(c) > 20 * kDeg;
+      // At rest only: a cube tumbling after a fall is tilted for a few steps and most land flat
+      // (which the task's policy picks again); a reset started on that transient costs the task.
+      out["cubeC_tilted"] = !held && OnTable(c) && BoxTiltFromFlat_rad(c) > 20 * kDeg && s.AtRest("cubeC");
       out["cubeC_off_table"] = !held && !OnTable(c);
       break;
     }

@@ -18,7 +18,12 @@ class SceneQuery {
   virtual bool IsGrasping(const std::string& object) const = 0;
   virtual bool InContact(const std::string& a, const std::string& b) const = 0;
   virtual double LidAngle_rad() const = 0;
+  // The object moves slower than kAtRestSpeed_mps and turns slower than kAtRestTurn_radps.
+  virtual bool AtRest(const std::string& object) const = 0;
 };
+
+inline constexpr double kAtRestSpeed_mps = 0.05;
+inline constexpr double kAtRestTurn_radps = 1.0;
 
 // Tilt of a body's z axis from world up, radians.
 double TiltFromUp_rad(const Pose& X_WB);
