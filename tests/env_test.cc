@@ -78,15 +78,18 @@ void SetObjectPose(Env& env, const std::string& object, const Pose& X) {
   FAIL() << object << " not found in the flat state";
 }
 
+// An object's orientation as observed (low_dim KEY holds x, y, z, w).
+Eigen::Quaterniond ObservedQuat(const Env& env, const std::string& key) {
+  const std::vector<double> q = env.Observe(false).low_dim.at(key);
+  return Eigen::Quaterniond(q[3], q[0], q[1], q[2]);
+}
+
 // The pod is alike end to end: standing on its top it is observed the right way up; lying, as it is.
 TEST(EnvTest, APodStandingOnItsTopIsObservedTheRightWayUp) {
   auto env = MakeEnv("coffee_d0");
   ASSERT_TRUE(env->Reset(3).ok());
   const Pose upright = env->ObjectPose_W("coffee_pod");
-  auto observed_q = [&] {
-    const std::vector<double> q = env->Observe(false).low_dim.at("coffee_pod_quat");  // x, y, z, w
-    return Eigen::Quaterniond(q[3], q[0], q[1], q[2]);
-  };
+  auto observed_q = [&] { return ObservedQuat(*env, "coffee_pod_quat"); };
   ASSERT_LT(AngleBetween(observed_q(), upright.q), 1e-6);
   const auto turned = [&](double angle_rad) {
     return Pose{upright.p, upright.q * Eigen::Quaterniond(Eigen::AngleAxisd(angle_rad, Eigen::Vector3d::UnitX()))};
@@ -116,10 +119,7 @@ TEST(EnvTest, ACubeLyingOnAnotherFaceIsObservedRestingOnItsBottom) {
   auto env = MakeEnv("stack_three_d0");
   ASSERT_TRUE(env->Reset(5).ok());
   const Pose flat = env->ObjectPose_W("cubeC");
-  auto observed_q = [&] {
-    const std::vector<double> q = env->Observe(false).low_dim.at("cubeC_quat");  // x, y, z, w
-    return Eigen::Quaterniond(q[3], q[0], q[1], q[2]);
-  };
+  auto observed_q = [&] { return ObservedQuat(*env, "cubeC_quat"); };
   ASSERT_LT(AngleBetween(observed_q(), flat.q), 1e-6);
   const auto turned = [&](const Eigen::Vector3d& body_axis, double angle_rad) {
     return Pose{flat.p, flat.q * Eigen::Quaterniond(Eigen::AngleAxisd(angle_rad, body_axis))};
