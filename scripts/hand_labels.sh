@@ -8,9 +8,17 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=${FLARE_BIN:-build/bin/flare}
-MODEL=${FLARE_MODEL:-models/vla_lowdim}
 BACKEND=${FLARE_BACKEND:-oracle}
 OUT=out/hand
+# The labels describe the rollouts of the models shipped when they were made (session 13, commit
+# 82e5549); a later models/vla_lowdim fails on other seeds in other ways, so those models are taken
+# from git unless FLARE_MODEL names a set.
+LABELS_COMMIT=82e5549
+MODEL=${FLARE_MODEL:-$OUT/models_$LABELS_COMMIT/models/vla_lowdim}
+if [[ -z ${FLARE_MODEL:-} && ! -f $MODEL/model.safetensors ]]; then
+  mkdir -p "$OUT/models_$LABELS_COMMIT"
+  git archive "$LABELS_COMMIT" models/vla_lowdim | tar -x -C "$OUT/models_$LABELS_COMMIT"
+fi
 declare -A EPISODES=([coffee_d0]=230 [stack_three_d0]=110 [stack_d0]=500)
 tasks=("$@")
 if [[ ${#tasks[@]} -eq 0 ]]; then
@@ -23,7 +31,22 @@ for task in "${tasks[@]}"; do
     $BIN mine --task "$task" --model "$MODEL" --n "${EPISODES[$task]:-100}" --seed 300000 --out "$OUT/$task" \
         --episodes --image_size 160
   fi
-  cp "$labels" "$OUT/$task/labels_hand.jsonl"
+  # A labelled failure that the re-made rollout no longer fails (the code changed since the labels
+  # were made: since session 21 a cube knocked onto another face is picked again) has no episode
+  # file; it is left out and named, not scored.
+  : > "$OUT/$task/labels_hand.jsonl"
+  gone=()
+  while IFS= read -r line; do
+    episode=$(sed -n 's/.*"episode": *"\([^"]*\)".*/\1/p' <<<"$line")
+    if [[ -f $OUT/$task/$episode ]]; then
+      printf '%s\n' "$line" >> "$OUT/$task/labels_hand.jsonl"
+    else
+      gone+=("$(basename "$episode" .json)")
+    fi
+  done < "$labels"
+  if [[ ${#gone[@]} -gt 0 ]]; then
+    echo "hand_labels: ${#gone[@]} labelled failures of $task succeed in the re-made rollouts and are left out: ${gone[*]}" >&2
+  fi
   # shellcheck disable=SC2086
   $BIN arbiter-eval --labels "$OUT/$task/labels_hand.jsonl" --backend "$BACKEND" ${FLARE_BACKEND_ARGS:-} \
       --out "$OUT/$task/hand_vs_$BACKEND.json"
