@@ -92,10 +92,11 @@ const char* FaultKindName(FaultKind kind) {
 
 namespace {
 
-// A cube's orientation turned by the one symmetry of the cube that brings the body axis nearest
-// the world's up to the body's own z axis: the identity for a cube resting on its bottom face or
-// tilted less than 45 degrees off it, so a cube that fell on another face is observed as every cube
-// of the policies' data was (their raw quaternions put it far outside the data's statistics).
+// A cube's orientation turned by a symmetry of the cube that brings the body axis nearest the
+// world's up onto the body's own z axis (a quarter turn for a cube on a side, a half turn about x
+// for one on its top): the identity for a cube resting on its bottom face or tilted less than 45
+// degrees off it, so a cube that fell on another face is observed as every cube of the policies'
+// data was (their raw quaternions put it far outside the data's statistics).
 Eigen::Quaterniond CubeRestingOnItsBottom(const Eigen::Quaterniond& q_WB) {
   const Eigen::Matrix3d R = q_WB.toRotationMatrix();
   int up_axis = 2;
