@@ -585,10 +585,11 @@ Observation Env::Observe(bool with_images) const {
     // about its own x axis: a pod the pod reset stood on its top looks to the task's policy as every
     // pod of its data did (its raw quaternion was far outside their statistics). Lying or tilted
     // less, as the pod reset turns it, it is reported as it is.
-    if (obj.ends_alike && (X.q * Eigen::Vector3d::UnitZ()).z() < -std::cos(25 * M_PI / 180)) {
+    const bool on_its_top = (X.q * Eigen::Vector3d::UnitZ()).z() < -std::cos(25 * M_PI / 180);
+    if (obj.symmetry == ObjectInfo::Symmetry::kEndsAlike && on_its_top) {
       X.q = (X.q * Eigen::Quaterniond(Eigen::AngleAxisd(M_PI, Eigen::Vector3d::UnitX()))).normalized();
     }
-    if (obj.faces_alike) X.q = CubeRestingOnItsBottom(X.q);
+    if (obj.symmetry == ObjectInfo::Symmetry::kFacesAlike) X.q = CubeRestingOnItsBottom(X.q);
     o.low_dim[obj.name + "_pos"] = {X.p.x(), X.p.y(), X.p.z()};
     o.low_dim[obj.name + "_quat"] = xyzw(X.q);
     all.insert(all.end(), {X.p.x(), X.p.y(), X.p.z(), X.q.x(), X.q.y(), X.q.z(), X.q.w()});

@@ -129,9 +129,7 @@ std::string Cube(const std::string& name, double half_m, const std::string& rgba
 }
 
 ObjectInfo CubeInfo(const std::string& name, double half_m) {
-  ObjectInfo info{name, half_m * M_SQRT2, half_m};
-  info.faces_alike = true;
-  return info;
+  return ObjectInfo{name, half_m * M_SQRT2, half_m, ObjectInfo::Symmetry::kFacesAlike};
 }
 
 std::string CoffeeXml() {
@@ -320,7 +318,7 @@ BuiltModel BuildModel(const TaskSpec& spec) {
       break;
     case TaskKind::kCoffee:
       xml << CoffeeXml();
-      out.objects = {{"coffee_machine", 0.13, 0.0}, {"coffee_pod", kCoffeePodRadius_m, kCoffeePodHalfHeight_m, true}};
+      out.objects = {{"coffee_machine", 0.13, 0.0}, {"coffee_pod", kCoffeePodRadius_m, kCoffeePodHalfHeight_m, ObjectInfo::Symmetry::kEndsAlike}};
       break;
     case TaskKind::kThreading:
       xml << ThreadingXml();

@@ -17,12 +17,14 @@ struct ObjectInfo {
   std::string name;             // body name, also the object's name in observations
   double horizontal_radius_m;   // for placement rejection
   double rest_height_m;         // height of the body frame above the table top when resting upright
-  // Alike end to end (the pod, a plain prism): standing on its top it is observed the right way up
-  // (Env::Observe), as a camera would see it; its true pose (Env::ObjectPose_W) is unchanged.
-  bool ends_alike = false;
-  // Alike on every face (a cube): lying on another face it is observed as the same cube resting
-  // on its bottom face (Env::Observe); its true pose is unchanged.
-  bool faces_alike = false;
+  // How the object is observed (Env::Observe), as a camera would see it; its true pose
+  // (Env::ObjectPose_W) is unchanged whatever the symmetry.
+  //   kEndsAlike   alike end to end (the pod, a plain prism): standing on its top it is observed the
+  //                right way up;
+  //   kFacesAlike  alike on every face (a cube): lying on another face it is observed as the same
+  //                cube resting on its bottom face.
+  enum class Symmetry { kNone, kEndsAlike, kFacesAlike };
+  Symmetry symmetry = Symmetry::kNone;
 };
 
 struct BuiltModel {
