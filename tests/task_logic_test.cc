@@ -18,6 +18,7 @@ class FakeScene : public SceneQuery {
   std::set<std::string> grasped;
   std::set<std::pair<std::string, std::string>> contacts;
   double lid_rad = 0.0;
+  std::set<std::string> moving;  // objects not at rest
 
   Pose ObjectPose_W(const std::string& o) const override { return poses.at(o); }
   Pose InitialObjectPose_W(const std::string& o) const override {
@@ -29,7 +30,6 @@ class FakeScene : public SceneQuery {
   }
   double LidAngle_rad() const override { return lid_rad; }
   bool AtRest(const std::string& o) const override { return moving.count(o) == 0; }
-  std::set<std::string> moving;
   void Put(const std::string& o, double x, double y, double z, Eigen::Quaterniond q = Eigen::Quaterniond::Identity()) {
     poses[o] = Pose{Eigen::Vector3d(x, y, z), q};
   }
