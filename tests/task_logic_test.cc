@@ -97,6 +97,8 @@ TEST(TaskLogicTest, CoffeeSucceedsWithSeatedPodAndClosedLid) {
 TEST(TaskLogicTest, CoffeeOodPredicates) {
   FakeScene jammed = CoffeeScene(0.0, 0.03, 2.0, 0.4);
   EXPECT_TRUE(TaskOodPredicates(TaskKind::kCoffee, jammed).at("pod_jammed"));
+  jammed.moving.insert("coffee_pod");  // still sliding into the holder: not yet jammed
+  EXPECT_FALSE(TaskOodPredicates(TaskKind::kCoffee, jammed).at("pod_jammed"));
   FakeScene lid = CoffeeScene(0.0, 0.03, 0.2);
   EXPECT_TRUE(TaskOodPredicates(TaskKind::kCoffee, lid).at("lid_closed_on_unseated_pod"));
   FakeScene toppled = CoffeeScene(0, 0, 2.0);
@@ -104,6 +106,8 @@ TEST(TaskLogicTest, CoffeeOodPredicates) {
   const auto p = TaskOodPredicates(TaskKind::kCoffee, toppled);
   EXPECT_TRUE(p.at("pod_toppled"));
   EXPECT_FALSE(p.at("pod_jammed"));
+  toppled.moving.insert("coffee_pod");  // still rolling
+  EXPECT_FALSE(TaskOodPredicates(TaskKind::kCoffee, toppled).at("pod_toppled"));
   EXPECT_FALSE(TaskOodPredicates(TaskKind::kCoffee, CoffeeScene(0.0, 0.0, 2.0)).at("pod_toppled"));
 }
 

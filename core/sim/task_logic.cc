@@ -198,8 +198,12 @@ std::map<std::string, bool> TaskOodPredicates(TaskKind kind, const SceneQuery& s
       const Eigen::Vector3d holder = CoffeeHolderCenter_W(machine);
       const bool near_holder = HorizontalDistance_m(pod.p, holder) < 0.05 && pod.p.z() > machine.p.z() + 0.12;
       // On the table only: a pod that fell off it is out of every skill's reach (pod_off_table), however it lies.
-      out["pod_toppled"] = !held && !near_holder && OnTable(pod) && AxisTiltFromVertical_rad(pod) > 45 * kDeg;
-      out["pod_jammed"] = !held && near_holder && !seated;
+      // Both of the pod skill's predicates wait for the pod to rest, as cube C's does: a pod let go
+      // above the holder slides into its seat, and one knocked over rolls for a few steps.
+      const bool pod_at_rest = s.AtRest("coffee_pod");
+      out["pod_toppled"] =
+          !held && !near_holder && OnTable(pod) && AxisTiltFromVertical_rad(pod) > 45 * kDeg && pod_at_rest;
+      out["pod_jammed"] = !held && near_holder && !seated && pod_at_rest;
       out["pod_off_table"] = !held && !near_holder && !OnTable(pod);
       out["lid_closed_on_unseated_pod"] = s.LidAngle_rad() < 60 * kDeg && !seated;
       break;
