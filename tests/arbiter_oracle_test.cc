@@ -144,7 +144,7 @@ TEST_F(OracleTest, CoffeeScenes) {
     EXPECT_THAT(d.error_group, UnorderedElementsAre("coffee_machine_lid", "coffee_pod"));
   }
   {
-    SCOPED_TRACE("a recorded state trajectory: the pod topples at step 12");
+    SCOPED_TRACE("a recorded state trajectory: the pod topples at step 12 and rests at 16");
     auto* env = MakeEnv("coffee_d0", 9);
     std::vector<int> steps;
     std::vector<std::vector<double>> states;
@@ -158,7 +158,8 @@ TEST_F(OracleTest, CoffeeScenes) {
     ASSERT_TRUE(a.ok()) << a.status();
     EXPECT_EQ(a->recovery_strategy, RecoveryStrategy::kReset);
     EXPECT_EQ(a->reset_object, "coffee_pod");
-    EXPECT_EQ(a->failure_timestep, 12);
+    // The failure begins where the pod lies at rest, four steps after the topple put it on its side.
+    EXPECT_EQ(a->failure_timestep, 16);
     EXPECT_EQ(oracle.AnalyzeStates(*env, 9, {0}, {{1.0, 2.0}}).status().code(), absl::StatusCode::kInvalidArgument);
   }
   {
