@@ -16,6 +16,7 @@
 #include "cli/cli.h"
 #include "core/arbiter/backends.h"
 #include "core/arbiter/episode_io.h"
+#include "core/arbiter/oracle.h"
 #include "core/arbiter/media.h"
 #include "core/common/stats.h"
 #include "core/sim/env.h"
@@ -46,14 +47,6 @@ std::vector<sim::Fault> FaultsFor(sim::TaskKind kind) {
     case sim::TaskKind::kStack: return {{K::kPushArm, "", 0.08, 0}, {K::kDropObject, "", 0.1, 0}};
   }
   return {};
-}
-
-arbiter::PrivilegedSnapshot Snapshot(const sim::Env& env) {
-  arbiter::PrivilegedSnapshot p;
-  p.ood_predicates = env.OodPredicates();
-  p.subtask_signals = env.SubtaskSignals();
-  p.success = env.Success();
-  return p;
 }
 
 // A model-style reply for a label, for the synthetic replay file (see docs/arbiter.md): it checks the
@@ -140,7 +133,7 @@ int RunArbiterLabels(const std::vector<std::string>& argv) {
           arbiter::Frame f;
           f.step = t;
           f.time_s = (*env)->time_s();
-          f.privileged = Snapshot(**env);
+          f.privileged = arbiter::SnapshotOf(**env);
           if (images) {
             auto im = (*env)->Render("agentview", *image_px, *image_px);
             if (!im.ok()) return Error(im.status().ToString());

@@ -23,6 +23,7 @@
 #include "core/arbiter/arbiter.h"
 #include "core/arbiter/backends.h"
 #include "core/arbiter/episode_io.h"
+#include "core/arbiter/oracle.h"
 #include "core/common/clock.h"
 #include "core/common/stats.h"
 #include "core/data/hdf5_writer.h"
@@ -46,14 +47,6 @@ struct MinedEpisode {
   bool success = false;
 };
 
-arbiter::PrivilegedSnapshot SnapshotOf(const sim::Env& env) {
-  arbiter::PrivilegedSnapshot p;
-  p.ood_predicates = env.OodPredicates();
-  p.subtask_signals = env.SubtaskSignals();
-  p.success = env.Success();
-  return p;
-}
-
 // One policy episode, recorded the way `flare demos` records an expert's.
 absl::Status RunOne(policy::Policy* policy, sim::Env& env, const std::string& adapter, const std::string& instruction,
                     int exec_steps, int frames_every, bool images, uint64_t seed, MinedEpisode* out) {
@@ -70,7 +63,7 @@ absl::Status RunOne(policy::Policy* policy, sim::Env& env, const std::string& ad
       arbiter::Frame f;
       f.step = t;
       f.time_s = env.time_s();
-      f.privileged = SnapshotOf(env);
+      f.privileged = arbiter::SnapshotOf(env);
       if (images) f.images.push_back({"agentview_image", obs.images.at("agentview_image"), ""});
       out->frames.frames.push_back(std::move(f));
     }
@@ -102,7 +95,7 @@ absl::Status RunOne(policy::Policy* policy, sim::Env& env, const std::string& ad
   arbiter::Frame f;
   f.step = static_cast<int>(rec.actions.size());
   f.time_s = env.time_s();
-  f.privileged = SnapshotOf(env);
+  f.privileged = arbiter::SnapshotOf(env);
   if (images) {
     sim::Observation o = env.Observe(true);
     f.images.push_back({"agentview_image", o.images.at("agentview_image"), ""});

@@ -1,4 +1,4 @@
-// The labels file `flare arbiter-eval` scores (core/arbiter/episode_io.h).
+// The labels file `flare arbiter-eval` scores, and the episode files it reads (core/arbiter/episode_io.h).
 #include <filesystem>
 #include <fstream>
 
@@ -61,6 +61,39 @@ TEST(LabelsTest, AResetLabelWithoutItsObjectIsRejected) {
   auto labels = ReadLabels(WriteLines("flare_labels_noobj.jsonl", bad + "\n"));
   EXPECT_EQ(labels.status().code(), absl::StatusCode::kInvalidArgument);
   EXPECT_THAT(labels.status().message(), HasSubstr("label.reset_object is required"));
+}
+
+// An episode file keeps each frame's loose moving objects, which the oracle's analysis reads.
+TEST(EpisodeFileTest, KeepsTheMovingObjectsOfEachFrame) {
+  Episode e;
+  e.episode_id = "m";
+  e.task.task_id = "coffee_d0";
+  for (int step : {0, 5}) {
+    Frame f;
+    f.step = step;
+    f.privileged = PrivilegedSnapshot{};
+    f.privileged->ood_predicates = {{"pod_toppled", step == 5}};
+    if (step == 0) f.privileged->moving_objects = {"coffee_pod"};
+    e.frames.push_back(f);
+  }
+  const std::string path = (std::filesystem::temp_directory_path() / "flare_episode_moving.json").string();
+  ASSERT_TRUE(WriteEpisodeFile(e, path).ok());
+  auto back = ReadEpisodeFile(path);
+  ASSERT_TRUE(back.ok()) << back.status();
+  ASSERT_EQ(back->frames.size(), 2u);
+  EXPECT_THAT(back->frames[0].privileged->moving_objects, ::testing::ElementsAre("coffee_pod"));
+  EXPECT_TRUE(back->frames[1].privileged->moving_objects.empty());
+  EXPECT_TRUE(back->frames[1].privileged->ood_predicates.at("pod_toppled"));
+}
+
+TEST(EpisodeFileTest, AMovingObjectsFieldThatIsNoListOfNamesIsRejected) {
+  const std::string path = WriteLines(
+      "flare_episode_bad_moving.json",
+      R"({"task_id":"coffee_d0","frames":[{"step":0,"privileged":{"ood_predicates":{},"moving_objects":3}}]})");
+  auto e = ReadEpisodeFile(path);
+  EXPECT_EQ(e.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(e.status().message(), HasSubstr("frames[0]"));
+  EXPECT_THAT(e.status().message(), HasSubstr("\"privileged\""));
 }
 
 }  // namespace

@@ -6,6 +6,9 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <functional>
+#include <string>
+#include <vector>
 #include <map>
 #include <memory>
 
@@ -158,8 +161,8 @@ TEST_F(OracleTest, CoffeeScenes) {
     ASSERT_TRUE(a.ok()) << a.status();
     EXPECT_EQ(a->recovery_strategy, RecoveryStrategy::kReset);
     EXPECT_EQ(a->reset_object, "coffee_pod");
-    // The failure begins where the pod lies at rest, four steps after the topple put it on its side.
-    EXPECT_EQ(a->failure_timestep, 16);
+    // Toppled only once at rest (16), but dated from the topple: the pod rolled from 12 to 16.
+    EXPECT_EQ(a->failure_timestep, 12);
     EXPECT_EQ(oracle.AnalyzeStates(*env, 9, {0}, {{1.0, 2.0}}).status().code(), absl::StatusCode::kInvalidArgument);
   }
   {
@@ -325,12 +328,62 @@ TEST_F(OracleTest, StackScenes) {
   EXPECT_TRUE(oracle.VerdictFromEnv(*env).scene_valid);
 }
 
-Frame Snapshot(int step, std::map<std::string, bool> predicates, std::map<std::string, int> signals = {}) {
+Frame Snapshot(int step, std::map<std::string, bool> predicates, std::map<std::string, int> signals = {},
+               std::vector<std::string> moving_objects = {}) {
   Frame f;
   f.step = step;
   f.time_s = step * 0.05;
-  f.privileged = PrivilegedSnapshot{std::move(predicates), std::move(signals), {}, false};
+  f.privileged = PrivilegedSnapshot{};
+  f.privileged->ood_predicates = std::move(predicates);
+  f.privileged->subtask_signals = std::move(signals);
+  f.privileged->moving_objects = std::move(moving_objects);
   return f;
+}
+
+// Frames of a coffee_d0 episode, one per step: the pod toppled (at rest) where `toppled` says, and
+// moving where `moving` says.
+std::vector<Frame> PodFrames(int n, const std::function<bool(int)>& toppled, const std::function<bool(int)>& moving) {
+  std::vector<Frame> frames;
+  for (int t = 0; t < n; ++t) {
+    frames.push_back(Snapshot(t, {{"pod_toppled", toppled(t)}, {"pod_jammed", false}, {"lid_closed_on_unseated_pod", false}},
+                              {}, moving(t) ? std::vector<std::string>{"coffee_pod"} : std::vector<std::string>{}));
+  }
+  return frames;
+}
+
+TEST_F(OracleTest, AnalysisDatesAToppleFromWhereThePodBeganToFallNotWhereItCameToRest) {
+  // Let go at 40, rolling until 58, at rest and toppled from 58 but for a rocking frame at 75.
+  auto frames = PodFrames(100, [](int t) { return t >= 58 && t != 75; }, [](int t) { return (t >= 40 && t < 58) || t == 75; });
+  auto a = Entry("coffee_d0").oracle.Analyze(frames);
+  ASSERT_TRUE(a.ok()) << a.status();
+  EXPECT_EQ(a->recovery_strategy, RecoveryStrategy::kReset);
+  EXPECT_EQ(a->failure_timestep, 40);
+}
+
+TEST_F(OracleTest, AnalysisRunStopsAtAStillValidFrame) {
+  // Moving 40-49, then still and upright at 50, then moving again and toppled from 58.
+  auto frames = PodFrames(100, [](int t) { return t >= 58; }, [](int t) { return (t >= 40 && t < 50) || (t > 50 && t < 58); });
+  auto a = Entry("coffee_d0").oracle.Analyze(frames);
+  ASSERT_TRUE(a.ok()) << a.status();
+  EXPECT_EQ(a->failure_timestep, 51);
+}
+
+TEST_F(OracleTest, AnalysisDecidesAtTheLastSettledFrame) {
+  // Toppled at rest from 30; in the last two frames the pod rocks (not at rest, so not "toppled").
+  auto frames = PodFrames(100, [](int t) { return t >= 30 && t < 98; }, [](int t) { return t >= 98; });
+  auto a = Entry("coffee_d0").oracle.Analyze(frames);
+  ASSERT_TRUE(a.ok()) << a.status();
+  EXPECT_EQ(a->recovery_strategy, RecoveryStrategy::kReset);
+  EXPECT_EQ(a->reset_object, "coffee_pod");
+  EXPECT_EQ(a->failure_timestep, 30);
+  EXPECT_THAT(a->failure_description, HasSubstr("to step 97 (the last settled frame)"));
+}
+
+TEST_F(OracleTest, AnalysisOfAnEpisodeThatNeverSettlesDecidesAtTheLastFrame) {
+  auto frames = PodFrames(10, [](int) { return false; }, [](int) { return true; });
+  auto a = Entry("coffee_d0").oracle.Analyze(frames);
+  ASSERT_TRUE(a.ok()) << a.status();
+  EXPECT_EQ(a->recovery_strategy, RecoveryStrategy::kRetry);
 }
 
 TEST_F(OracleTest, AnalysisTimestepIsTheStartOfTheLastBrokenRun) {

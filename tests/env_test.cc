@@ -155,6 +155,19 @@ TEST(EnvTest, ACubeFallingTiltedIsNoTiltedCubeUntilItRests) {
   EXPECT_FALSE(env->OodPredicates().at("cubeC_tilted"));
 }
 
+// A cube let fall is a loose moving object while it falls, and none once it lies still.
+TEST(EnvTest, AFallingCubeIsMovingUntilItRests) {
+  auto env = MakeEnv("stack_three_d0");
+  ASSERT_TRUE(env->Reset(5).ok());
+  EXPECT_THAT(env->LooseMovingObjects(), ::testing::IsEmpty());
+  const Pose flat = env->ObjectPose_W("cubeC");
+  SetObjectPose(*env, "cubeC", Pose{flat.p + Eigen::Vector3d(0, 0, 0.1), flat.q});
+  ASSERT_TRUE(env->Step(kHold).ok());
+  EXPECT_THAT(env->LooseMovingObjects(), ::testing::ElementsAre("cubeC"));
+  for (int i = 0; i < 40; ++i) ASSERT_TRUE(env->Step(kHold).ok());
+  EXPECT_THAT(env->LooseMovingObjects(), ::testing::IsEmpty());
+}
+
 // The home grip site comes from the arm alone (no task scene), and it is where the grip site of
 // every task's model is with the arm's joints set to home: the arm's base is the same in all tasks.
 TEST(EnvTest, TheHomeGripSiteOfTheArmAloneIsEveryTasksHome) {

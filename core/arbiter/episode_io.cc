@@ -52,6 +52,7 @@ absl::Status WriteEpisodeFile(const Episode& e, const std::string& path, int qua
     if (f.privileged.has_value()) {
       j["privileged"] = {{"ood_predicates", f.privileged->ood_predicates},
                          {"subtask_signals", f.privileged->subtask_signals},
+                         {"moving_objects", f.privileged->moving_objects},
                          {"success", f.privileged->success}};
     }
     frames.push_back(j);
@@ -95,6 +96,7 @@ absl::StatusOr<Episode> ReadEpisodeFile(const std::string& path) {
       try {
         if (jp.contains("ood_predicates")) p.ood_predicates = jp["ood_predicates"].get<std::map<std::string, bool>>();
         if (jp.contains("subtask_signals")) p.subtask_signals = jp["subtask_signals"].get<std::map<std::string, int>>();
+        if (jp.contains("moving_objects")) p.moving_objects = jp["moving_objects"].get<std::vector<std::string>>();
         p.success = jp.value("success", false);
       } catch (const json::exception& ex) {
         return Bad(where, absl::StrCat("\"privileged\": ", ex.what()));

@@ -4,7 +4,8 @@
 //
 // Episode file: {"episode_id", "task_id", "num_steps", "frames": [{"step", "time_s",
 //   "images": {"agentview_image": "<jpeg path relative to the episode file>"},
-//   "privileged": {"ood_predicates": {...}, "subtask_signals": {...}, "success": bool}}]}
+//   "privileged": {"ood_predicates": {...}, "subtask_signals": {...}, "moving_objects": [...],
+//   "success": bool}}]} ("moving_objects", the loose objects still moving, may be absent: none)
 // Labels file (JSON lines): {"episode_id", "task_id", "episode": "<episode file, relative to the
 //   labels file>", "label": {"recovery_strategy": "retry" | "reset" | "unrecoverable",
 //   "reset_object": string | null, "failure_timestep": int}, "fault": {...free-form provenance...}}

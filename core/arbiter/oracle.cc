@@ -22,6 +22,19 @@ void AddUnique(std::vector<std::string>* list, const std::string& item) {
 
 }  // namespace
 
+PrivilegedSnapshot SnapshotOf(const sim::Env& env) {
+  PrivilegedSnapshot p;
+  p.ood_predicates = env.OodPredicates();
+  p.subtask_signals = env.SubtaskSignals();
+  for (const std::string& o : env.ObjectNames()) {
+    if (env.IsGrasping(o)) p.grasped_objects.push_back(o);
+  }
+  p.moving_objects = env.LooseMovingObjects();
+  p.success = env.Success();
+  p.eef_pose_W = env.EefPose_W();
+  return p;
+}
+
 absl::StatusOr<OracleTask> OracleTask::Create(const sim::TaskSpec& spec, const PromptConfig& config) {
   OracleTask t;
   t.task_id_ = spec.id;
@@ -189,7 +202,12 @@ absl::StatusOr<FailureAnalysis> OracleTask::Analyze(const std::vector<Frame>& fr
   a.backend = kOracleBackend;
   a.from_privileged_state = true;
   a.confidence = 1.0;
-  const Decision last = Decide(known.back()->privileged->ood_predicates);
+  // A frame is unsettled when no skill is called for while a loose object still moves.
+  auto unsettled = [&](const Frame& f, const Decision& d) { return d.scene_valid && !f.privileged->moving_objects.empty(); };
+  size_t end = known.size() - 1;
+  while (end > 0 && unsettled(*known[end], Decide(known[end]->privileged->ood_predicates))) --end;
+  if (unsettled(*known[end], Decide(known[end]->privileged->ood_predicates))) end = known.size() - 1;
+  const Decision last = Decide(known[end]->privileged->ood_predicates);
   if (last.out_of_scope) {
     a.recovery_strategy = RecoveryStrategy::kUndecided;
     a.undecided_reason = absl::StrCat("oracle (privileged state): ", absl::StrJoin(last.true_predicates, ", "),
@@ -205,16 +223,21 @@ absl::StatusOr<FailureAnalysis> OracleTask::Analyze(const std::vector<Frame>& fr
       reasons.push_back(f == facts_.end() ? p : f->second.reason);
     }
     a.failure_reason = absl::StrJoin(reasons, "; ");
-    // Walk back while the chosen skill is still the one called for.
-    size_t first = known.size() - 1;
+    // Walk back while the chosen skill is still the one called for, or its object, loose, still moves.
+    size_t first = end;
     while (first > 0) {
-      const Decision d = Decide(known[first - 1]->privileged->ood_predicates);
-      if (d.scene_valid || d.reset_object != last.reset_object) break;
+      const Frame& f = *known[first - 1];
+      const Decision d = Decide(f.privileged->ood_predicates);
+      const std::vector<std::string>& moving = f.privileged->moving_objects;
+      const bool object_moving = std::find(moving.begin(), moving.end(), last.reset_object) != moving.end();
+      if (d.scene_valid ? !object_moving : d.reset_object != last.reset_object) break;
       --first;
     }
     a.failure_timestep = known[first]->step;
     a.failure_description = absl::StrCat("oracle (privileged state): ", absl::StrJoin(last.true_predicates, ", "),
-                                         " holds from step ", a.failure_timestep, " to the end; reset ", a.reset_object);
+                                         " holds from step ", a.failure_timestep, " to step ", known[end]->step,
+                                         end + 1 == known.size() ? " (the end)" : " (the last settled frame)",
+                                         "; reset ", a.reset_object);
   } else {
     a.recovery_strategy = RecoveryStrategy::kRetry;
     a.failure_reason = "no OOD predicate holds at the end";
@@ -252,7 +275,7 @@ absl::StatusOr<FailureAnalysis> OracleTask::AnalyzeStates(sim::Env& env, uint64_
     Frame f;
     f.step = steps[i];
     f.time_s = env.time_s();
-    f.privileged = PrivilegedSnapshot{env.OodPredicates(), env.SubtaskSignals(), {}, env.Success()};
+    f.privileged = SnapshotOf(env);
     frames.push_back(std::move(f));
   }
   return Analyze(frames);

@@ -24,6 +24,10 @@ namespace flare::arbiter {
 
 inline constexpr char kOracleBackend[] = "oracle";
 
+// What the oracle needs of a frame, read from the env: the OOD predicates, subtask signals, the
+// objects in the hand and those out of it still moving, success and the grip site.
+PrivilegedSnapshot SnapshotOf(const sim::Env& env);
+
 class OracleTask {
  public:
   // INVALID_ARGUMENT when a reset skill's predicate lacks facts or its error group lacks the skill's object.
@@ -51,10 +55,14 @@ class OracleTask {
   // Reads the predicates from the env (cheap enough for every control step; see docs/benchmarks.md).
   Verdict VerdictFromEnv(const sim::Env& env, const std::string& active_reset_skill = "") const;
 
-  // Offline analysis of a recorded episode (frames carrying privileged snapshots, in step order):
-  // the decision at the last frame; failure_timestep is the first step of the last uninterrupted run
-  // in which the chosen skill's predicates held (reset), or the last step at which a subtask signal
-  // fell from 1 to 0 (retry), else -1. INVALID_ARGUMENT when no frame carries privileged state.
+  // Offline analysis of a recorded episode (frames carrying privileged snapshots, in step order).
+  // A frame in which no skill is called for while an object out of the hand still moves
+  // (`moving_objects`) is unsettled: the predicates that wait for rest may be about to hold. The
+  // decision is taken at the last settled frame (the last frame when none is settled);
+  // failure_timestep is the first step of the last uninterrupted run of frames in which the chosen
+  // skill was called for or, unsettled, its object moved (a pod rolling after its fall, or rocking
+  // on the holder's rim) (reset), or the last step at which a subtask signal fell from 1 to 0
+  // (retry), else -1. INVALID_ARGUMENT when no frame carries privileged state.
   absl::StatusOr<FailureAnalysis> Analyze(const std::vector<Frame>& frames) const;
 
   // The same from a recorded state trajectory (Env::GetState layout, one per entry of `steps`):

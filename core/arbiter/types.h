@@ -36,6 +36,9 @@ struct PrivilegedSnapshot {
   std::map<std::string, bool> ood_predicates;
   std::map<std::string, int> subtask_signals;
   std::vector<std::string> grasped_objects;
+  // The objects out of the hand still moving (sim::Env::LooseMovingObjects): the oracle reads a
+  // frame in which one moves and no skill is called for as unsettled (OracleTask::Analyze).
+  std::vector<std::string> moving_objects;
   bool success = false;
   std::optional<Pose> eef_pose_W;  // the grip site, when the frame carries it
 };

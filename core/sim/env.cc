@@ -838,6 +838,13 @@ double Env::GripperOpening_m() const {
 }
 bool Env::IsGrasping(const std::string& object) const { return impl_->IsGrasping(object); }
 bool Env::InContact(const std::string& a, const std::string& b) const { return impl_->InContact(a, b); }
+std::vector<std::string> Env::LooseMovingObjects() const {
+  std::vector<std::string> out;
+  for (const std::string& o : ObjectNames()) {
+    if (!impl_->AtRest(o) && !impl_->IsGrasping(o)) out.push_back(o);
+  }
+  return out;
+}
 double Env::LidAngle_rad() const { return impl_->LidAngle_rad(); }
 const TaskSpec& Env::spec() const { return impl_->spec; }
 const std::string& Env::model_xml() const { return impl_->built.xml; }

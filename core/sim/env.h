@@ -92,6 +92,9 @@ class Env {
   std::vector<std::string> ObjectNames() const;
   double GripperOpening_m() const;
   bool IsGrasping(const std::string& object) const;
+  // The free objects out of the hand that are still moving (not at rest: kAtRestSpeed_mps,
+  // kAtRestTurn_radps), in ObjectNames() order.
+  std::vector<std::string> LooseMovingObjects() const;
   // Whether two free objects touch (any contact between their bodies).
   bool InContact(const std::string& a, const std::string& b) const;
   double LidAngle_rad() const;  // coffee only; 0 elsewhere

@@ -68,6 +68,7 @@ absl::StatusOr<arbiter::Frame> FrameFromProto(const v1::EpisodeFrame& in) {
     for (const auto& [k, v] : in.privileged().ood_predicates()) p.ood_predicates[k] = v;
     for (const auto& [k, v] : in.privileged().subtask_signals()) p.subtask_signals[k] = v;
     p.grasped_objects.assign(in.privileged().grasped_objects().begin(), in.privileged().grasped_objects().end());
+    p.moving_objects.assign(in.privileged().moving_objects().begin(), in.privileged().moving_objects().end());
     if (in.privileged().has_eef_pose_world()) p.eef_pose_W = PoseFromProto(in.privileged().eef_pose_world());
     p.success = in.privileged().success();
     f.privileged = std::move(p);

@@ -396,6 +396,7 @@ absl::Status SimServiceImpl::DoGetPrivilegedState(const v1::GetPrivilegedStateRe
       PoseToProto(env.ObjectPose_W(object), &(*state->mutable_object_poses_world())[object]);
       if (env.IsGrasping(object)) state->add_grasped_objects(object);
     }
+    for (const std::string& object : env.LooseMovingObjects()) state->add_moving_objects(object);
     state->set_gripper_opening_m(env.GripperOpening_m());
     state->set_lid_angle_rad(env.LidAngle_rad());
     CopyMap(env.OodPredicates(), state->mutable_ood_predicates());
