@@ -345,15 +345,19 @@ Frame Snapshot(int step, std::map<std::string, bool> predicates, std::map<std::s
 std::vector<Frame> PodFrames(int n, const std::function<bool(int)>& toppled, const std::function<bool(int)>& moving) {
   std::vector<Frame> frames;
   for (int t = 0; t < n; ++t) {
-    frames.push_back(Snapshot(t, {{"pod_toppled", toppled(t)}, {"pod_jammed", false}, {"lid_closed_on_unseated_pod", false}},
-                              {}, moving(t) ? std::vector<std::string>{"coffee_pod"} : std::vector<std::string>{}));
+    const std::map<std::string, bool> predicates = {
+        {"pod_toppled", toppled(t)}, {"pod_jammed", false}, {"lid_closed_on_unseated_pod", false}};
+    std::vector<std::string> moving_objects;
+    if (moving(t)) moving_objects.push_back("coffee_pod");
+    frames.push_back(Snapshot(t, predicates, {}, moving_objects));
   }
   return frames;
 }
 
 TEST_F(OracleTest, AnalysisDatesAToppleFromWhereThePodBeganToFallNotWhereItCameToRest) {
   // Let go at 40, rolling until 58, at rest and toppled from 58 but for a rocking frame at 75.
-  auto frames = PodFrames(100, [](int t) { return t >= 58 && t != 75; }, [](int t) { return (t >= 40 && t < 58) || t == 75; });
+  auto frames =
+      PodFrames(100, [](int t) { return t >= 58 && t != 75; }, [](int t) { return (t >= 40 && t < 58) || t == 75; });
   auto a = Entry("coffee_d0").oracle.Analyze(frames);
   ASSERT_TRUE(a.ok()) << a.status();
   EXPECT_EQ(a->recovery_strategy, RecoveryStrategy::kReset);
@@ -362,7 +366,8 @@ TEST_F(OracleTest, AnalysisDatesAToppleFromWhereThePodBeganToFallNotWhereItCameT
 
 TEST_F(OracleTest, AnalysisRunStopsAtAStillValidFrame) {
   // Moving 40-49, then still and upright at 50, then moving again and toppled from 58.
-  auto frames = PodFrames(100, [](int t) { return t >= 58; }, [](int t) { return (t >= 40 && t < 50) || (t > 50 && t < 58); });
+  auto frames =
+      PodFrames(100, [](int t) { return t >= 58; }, [](int t) { return (t >= 40 && t < 50) || (t > 50 && t < 58); });
   auto a = Entry("coffee_d0").oracle.Analyze(frames);
   ASSERT_TRUE(a.ok()) << a.status();
   EXPECT_EQ(a->failure_timestep, 51);

@@ -203,10 +203,12 @@ absl::StatusOr<FailureAnalysis> OracleTask::Analyze(const std::vector<Frame>& fr
   a.from_privileged_state = true;
   a.confidence = 1.0;
   // A frame is unsettled when no skill is called for while a loose object still moves.
-  auto unsettled = [&](const Frame& f, const Decision& d) { return d.scene_valid && !f.privileged->moving_objects.empty(); };
+  auto unsettled = [&](const Frame* f) {
+    return !f->privileged->moving_objects.empty() && Decide(f->privileged->ood_predicates).scene_valid;
+  };
   size_t end = known.size() - 1;
-  while (end > 0 && unsettled(*known[end], Decide(known[end]->privileged->ood_predicates))) --end;
-  if (unsettled(*known[end], Decide(known[end]->privileged->ood_predicates))) end = known.size() - 1;
+  while (end > 0 && unsettled(known[end])) --end;
+  if (unsettled(known[end])) end = known.size() - 1;  // none settles: the last frame
   const Decision last = Decide(known[end]->privileged->ood_predicates);
   if (last.out_of_scope) {
     a.recovery_strategy = RecoveryStrategy::kUndecided;
