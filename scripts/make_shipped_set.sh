@@ -2,18 +2,25 @@
 # Re-makes the default model set (models/vla_lowdim as shipped since session 20) into OUT_DIR:
 # the session-16 backbone (hidden 256, the three tasks' expert demos), fine-tuned whole on those
 # demos plus the three tasks' retry data; then the six task adapters on their augmented data with
-# replay of the expert demos, and the two reset skills. On this 2-core machine: about 2 h for the
-# session-16 backbone on one thread (skipped when INIT_DIR names one, e.g. commit c1dcff0's
-# models/vla_lowdim), 23 min for the fine-tune, then about 35 min for the eight adapters, two at a
-# time. The session-16 backbone and the fine-tune resume from their checkpoints when the script is
-# run again (OUT_DIR/checkpoint is left in place: leave it out when the set is copied to models/).
+# replay of the expert demos, and the two reset skills (cube C, the lid). On this 2-core machine:
+# about 2 h for the session-16 backbone on one thread (skipped when INIT_DIR names one, e.g. commit
+# c1dcff0's models/vla_lowdim), 23 min for the fine-tune, then about 35 min for the eight adapters,
+# two at a time. The session-16 backbone and the fine-tune resume from their checkpoints when the
+# script is run again (OUT_DIR/checkpoint is left in place: leave it out when the set is copied to
+# models/).
 #
 #   scripts/make_shipped_set.sh OUT_DIR [INIT_DIR]
 #
-# The data files must exist (docs/results.md, "Models", has the command that makes each one); the
-# two reset skills' data are made here if missing. FLARE (default build/bin/flare) picks the
-# binary; FT_STEPS and ADAPTER_STEPS (default 10000 and 6000), RESET_DIR and RESET_AUG_N shorten a
-# smoke run.
+# WITH_POD=1 makes the candidate set of session 24 instead (not shipped; docs/results.md, "A pod
+# skill on a backbone that saw the reset data"): the three reset skills' data first (cube C, the
+# lid and the pod's 300 expert demos), the fine-tune on the six files plus those, on two threads
+# (about 25 min), and a ninth adapter, the pod skill (rank 32, twice the steps).
+#
+# The data files must exist (scripts/make_data_files.sh makes them, about 35 min); the reset
+# skills' data are made here if missing. FLARE (default build/bin/flare) picks the binary; FT_STEPS
+# and ADAPTER_STEPS (default 10000 and 6000), RESET_DIR (default out/s20: cubeC/, lid/, pod/),
+# RESET_AUG_N (the augmented demos per skill, default 500 for cube C and 200 for the lid) and
+# POD_DEMOS (the expert pod demos per seed, default 150) shorten a smoke run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:?usage: scripts/make_shipped_set.sh OUT_DIR [INIT_DIR]}
@@ -30,14 +37,14 @@ declare -A RETRY=([stack_d0]=out/still/stack_d0.hdf5 [stack_three_d0]=out/s19/st
                   [coffee_d0]=out/cof/coffee_d0_trk_pp50.hdf5)
 declare -A BASE=([stack_d0]=out/still/stack_d0_noperturb.hdf5 [stack_three_d0]=out/still/stack_three_d0_noperturb.hdf5
                  [coffee_d0]=out/s11/coffee_d0_trk_np.hdf5)
-# The two reset skills' data: made here when missing; RESET_DIR and RESET_AUG_N (the augmented
-# demos per skill, default 500 for cube C and 200 for the lid) shorten a smoke run.
+WITH_POD=${WITH_POD:-0}
 RESET_DIR=${RESET_DIR:-out/s20}
 C=$RESET_DIR/cubeC
 L=$RESET_DIR/lid
+P=$RESET_DIR/pod
 missing=0
 for f in "$F" "${EXPERT[@]}" "${RETRY[@]}" "${BASE[@]}"; do
-  if [ ! -e "$f" ]; then echo "make_shipped_set: missing $f (docs/results.md, \"Models\", has its command)" >&2; missing=1; fi
+  if [ ! -e "$f" ]; then echo "make_shipped_set: missing $f (scripts/make_data_files.sh makes it)" >&2; missing=1; fi
 done
 if [ -n "$INIT" ] && [ ! -e "$INIT/model.safetensors" ]; then
   echo "make_shipped_set: INIT_DIR $INIT holds no model.safetensors" >&2; missing=1
@@ -63,25 +70,51 @@ skill_data() {  # DIR TASK SKILL SYNTHETIC_FAILURES AUGMENTED_N [augment flags]
   "$F" reset-demos --task "$task" --skill "$skill" --assets "$dir/assets" --n 20 --out "$dir/src.hdf5" --overwrite
   "$F" augment --src "$dir/src.hdf5" --out "$dir/aug.hdf5" --n "$n" --workers 1 --overwrite "$@"
 }
-reset_data() {
+pod_data() {  # the two-stage pod reset (stand it up, then set it into the task's range and go home):
+  # expert demos on two seeds, not augmented (session 8's recipe)
+  [ -e "$P/pod2s_b.hdf5" ] && return 0
+  echo "== $(date +%T) coffee_pod reset data"
+  "$F" reset-assets --task coffee_d0 --synthetic 30 --skill coffee_pod --out "$P"
+  "$F" reset-demos --task coffee_d0 --skill coffee_pod --assets "$P/assets" --n "${POD_DEMOS:-150}" --seed 7 \
+    --out "$P/pod2s_a.hdf5" --overwrite
+  "$F" reset-demos --task coffee_d0 --skill coffee_pod --assets "$P/assets" --n "${POD_DEMOS:-150}" --seed 5007 \
+    --out "$P/pod2s_b.hdf5" --overwrite
+}
+reset_data_a() {
   skill_data "$C" stack_three_d0 cubeC 30 "${RESET_AUG_N:-500}" --seed 1
   # The lid's recorded command gave augment no --seed (its default, 0).
   skill_data "$L" coffee_d0 coffee_machine_lid 20 "${RESET_AUG_N:-200}"
 }
 
-# The fine-tune on one core while the reset data are made on the other.
-echo "== $(date +%T) fine-tune of $INIT"
 FT_DATA=("${EXPERT[stack_d0]}" "${EXPERT[stack_three_d0]}" "${EXPERT[coffee_d0]}"
          "${RETRY[stack_d0]}" "${RETRY[coffee_d0]}" "${RETRY[stack_three_d0]}")  # the order of the shipped run
-"$F" train --data "$(join "${FT_DATA[@]}")" --init "$INIT" --out "$OUT" --steps "$FT_STEPS" --batch 256 \
-  --lr 3e-4 --lr_schedule cosine --threads 1 --checkpoint_every 1000 &
-ft=$!
-reset_data > "$OUT/reset_data.log" 2>&1 &
-rd=$!
-status=0
-wait $ft || status=1
-wait $rd || status=1
-if [ "$status" != 0 ]; then echo "make_shipped_set: the fine-tune or the reset data failed; see $OUT/reset_data.log" >&2; exit 1; fi
+if [ "$WITH_POD" = 1 ]; then
+  # The reset data, one job per core, then the fine-tune on both threads with the reset data in it.
+  reset_data_a > "$OUT/reset_data_a.log" 2>&1 &
+  ra=$!
+  pod_data > "$OUT/reset_data_pod.log" 2>&1 &
+  rp=$!
+  status=0
+  wait $ra || status=1
+  wait $rp || status=1
+  if [ "$status" != 0 ]; then echo "make_shipped_set: the reset data failed; see $OUT/reset_data_*.log" >&2; exit 1; fi
+  FT_DATA+=("$C/aug.hdf5" "$L/aug.hdf5" "$P/pod2s_a.hdf5" "$P/pod2s_b.hdf5")
+  echo "== $(date +%T) fine-tune of $INIT"
+  "$F" train --data "$(join "${FT_DATA[@]}")" --init "$INIT" --out "$OUT" --steps "$FT_STEPS" --batch 256 \
+    --lr 3e-4 --lr_schedule cosine --threads 2 --checkpoint_every 1000
+else
+  # The fine-tune on one core while the reset data are made on the other.
+  echo "== $(date +%T) fine-tune of $INIT"
+  "$F" train --data "$(join "${FT_DATA[@]}")" --init "$INIT" --out "$OUT" --steps "$FT_STEPS" --batch 256 \
+    --lr 3e-4 --lr_schedule cosine --threads 1 --checkpoint_every 1000 &
+  ft=$!
+  reset_data_a > "$OUT/reset_data.log" 2>&1 &
+  rd=$!
+  status=0
+  wait $ft || status=1
+  wait $rd || status=1
+  if [ "$status" != 0 ]; then echo "make_shipped_set: the fine-tune or the reset data failed; see $OUT/reset_data.log" >&2; exit 1; fi
+fi
 
 T=(--steps "$ADAPTER_STEPS" --batch 256 --lr 1e-3 --lr_schedule cosine --rank 16 --threads 1)
 adapter() {  # NAME DATA [extra flags]
@@ -97,17 +130,26 @@ task_adapter() {  # TASK: on its retry data with replay of its expert demos
 base_adapter() {  # TASK: on its base data with replay of its expert demos
   adapter "$1_noperturb" "${BASE[$1]},${EXPERT[$1]}"
 }
-queue_a() {
-  task_adapter stack_three_d0
-  task_adapter stack_d0
-  task_adapter coffee_d0
+lid_adapter() {
   adapter coffee_d0_reset_coffee_machine_lid "$L/aug.hdf5" --reset_object coffee_machine_lid \
     --instruction "reset the coffee machine: open the lid" --own_action_norm
 }
+# coffee_d0's adapters first (the ones a pod skill acts with), then the stack tasks'.
+queue_a() {
+  if [ "$WITH_POD" = 1 ]; then  # the pod adapter: rank 32 and twice the steps (later flags win over T's)
+    adapter coffee_d0_reset_coffee_pod "$P/pod2s_a.hdf5,$P/pod2s_b.hdf5" --reset_object coffee_pod \
+      --instruction "reset the coffee pod: stand it upright on the table within reach" --rank 32 \
+      --steps "$((2 * ADAPTER_STEPS))"
+  fi
+  task_adapter coffee_d0
+  task_adapter stack_three_d0
+  task_adapter stack_d0
+}
 queue_b() {
+  base_adapter coffee_d0
+  lid_adapter
   base_adapter stack_three_d0
   base_adapter stack_d0
-  base_adapter coffee_d0
   adapter stack_three_d0_reset_cubeC "$C/aug.hdf5" --reset_object cubeC \
     --instruction "reset the blue cube: set it flat on the table within reach"
 }
