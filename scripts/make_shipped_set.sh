@@ -11,10 +11,11 @@
 #
 #   scripts/make_shipped_set.sh OUT_DIR [INIT_DIR]
 #
-# WITH_POD=1 makes the candidate set of session 24 instead (not shipped; docs/results.md, "A pod
-# skill on a backbone that saw the reset data"): the three reset skills' data first (cube C, the
-# lid and the pod's 300 expert demos), the fine-tune on the six files plus those, on two threads
-# (about 25 min), and a ninth adapter, the pod skill (rank 32, twice the steps).
+# WITH_POD=1 makes session 24's candidate set instead (not shipped; docs/results.md, "A pod skill
+# with its own action normalisation, and on a backbone that saw the reset data"): the three reset
+# skills' data first (cube C, the lid and the pod's 300 expert demos), the fine-tune on the six
+# files plus those, on two threads (19 min), and a ninth adapter, the pod skill (rank 32, twice the
+# steps, 16 min). Its pod skill succeeded 0/50 alone, so the rest of that set was not made.
 #
 # The data files must exist (scripts/make_data_files.sh makes them, about 35 min); the reset
 # skills' data are made here if missing. FLARE (default build/bin/flare) picks the binary; FT_STEPS
