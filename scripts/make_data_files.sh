@@ -3,14 +3,14 @@
 # docs/results.md ("Models"): the 500 expert demos of stack_d0, stack_three_d0 and coffee_d0, each
 # task's 10 source demos, and from those its retry data (perturbation & bridging) and base data (the
 # same generator without perturbation). A file that exists is kept, so the script resumes where it
-# stopped. Two queues of one worker each run at once (about 35 min on this 2-core machine; the
+# stopped. Two queues of one worker each run at once (24 min on this 2-core machine, session 24; the
 # worker count is part of the recipe: augment's output depends on it); each file is written by
 # the command under a temporary name and renamed, so a stopped run leaves no half file.
 #
 #   scripts/make_data_files.sh
 #
-# FLARE (default build/bin/flare) picks the binary; N (default 500) shortens a smoke run, whose
-# files then go under OUT_ROOT (default out) instead of the real ones.
+# FLARE (default build/bin/flare) picks the binary; N (the demos per file, default 500) and
+# OUT_ROOT (where the files go, default out) make a smoke run elsewhere.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 F=${FLARE:-build/bin/flare}
@@ -18,7 +18,7 @@ N=${N:-500}
 R=${OUT_ROOT:-out}
 [ -x "$F" ] || { echo "make_data_files: no binary at $F (scripts/build.sh makes it)" >&2; exit 2; }
 
-make() {  # FILE COMMAND...: runs COMMAND ... --out FILE.tmp, then renames it
+make_file() {  # FILE COMMAND...: runs COMMAND ... --out FILE.tmp, then renames it
   local file=$1
   shift
   if [ -e "$file" ]; then echo "== $(date +%T) kept $file"; return 0; fi
@@ -35,25 +35,25 @@ make() {  # FILE COMMAND...: runs COMMAND ... --out FILE.tmp, then renames it
 }
 
 queue_a() {
-  make "$R/op/stack_d0_expert.hdf5" demos --task stack_d0 --n "$N"
-  make "$R/op/src_stack_d0.hdf5" demos --task stack_d0 --n 10
-  make "$R/still/stack_d0.hdf5" augment --src "$R/op/src_stack_d0.hdf5" --n "$N" --seed 1 --workers 1
-  make "$R/still/stack_d0_noperturb.hdf5" augment --src "$R/op/src_stack_d0.hdf5" --n "$N" --seed 1 --no-perturb --workers 1
-  make "$R/cof/src_coffee_d0.hdf5" demos --task coffee_d0 --n 10
-  make "$R/cof/coffee_d0_trk_pp50.hdf5" augment --src "$R/cof/src_coffee_d0.hdf5" --n "$N" --seed 1 \
+  make_file "$R/op/stack_d0_expert.hdf5" demos --task stack_d0 --n "$N"
+  make_file "$R/op/src_stack_d0.hdf5" demos --task stack_d0 --n 10
+  make_file "$R/still/stack_d0.hdf5" augment --src "$R/op/src_stack_d0.hdf5" --n "$N" --seed 1 --workers 1
+  make_file "$R/still/stack_d0_noperturb.hdf5" augment --src "$R/op/src_stack_d0.hdf5" --n "$N" --seed 1 --no-perturb --workers 1
+  make_file "$R/cof/src_coffee_d0.hdf5" demos --task coffee_d0 --n 10
+  make_file "$R/cof/coffee_d0_trk_pp50.hdf5" augment --src "$R/cof/src_coffee_d0.hdf5" --n "$N" --seed 1 \
     --perturb-prob 0.5 --held-object-tracking --workers 1
 }
 queue_b() {
-  make "$R/op/stack_three_d0_expert.hdf5" demos --task stack_three_d0 --n "$N"
-  make "$R/pol/coffee_d0_expert.hdf5" demos --task coffee_d0 --n "$N"
-  make "$R/still/src_stack_three_d0.hdf5" demos --task stack_three_d0 --n 10
-  make "$R/still/stack_three_d0_noperturb.hdf5" augment --src "$R/still/src_stack_three_d0.hdf5" --n "$N" --seed 1 \
+  make_file "$R/op/stack_three_d0_expert.hdf5" demos --task stack_three_d0 --n "$N"
+  make_file "$R/pol/coffee_d0_expert.hdf5" demos --task coffee_d0 --n "$N"
+  make_file "$R/still/src_stack_three_d0.hdf5" demos --task stack_three_d0 --n 10
+  make_file "$R/still/stack_three_d0_noperturb.hdf5" augment --src "$R/still/src_stack_three_d0.hdf5" --n "$N" --seed 1 \
     --no-perturb --workers 1
-  make "$R/s19/st3_push.hdf5" augment --src "$R/still/src_stack_three_d0.hdf5" --n "$N" --seed 1 \
+  make_file "$R/s19/st3_push.hdf5" augment --src "$R/still/src_stack_three_d0.hdf5" --n "$N" --seed 1 \
     --perturb-prob 0.5 --push-prob 0.5 --workers 1
   # queue_a makes the source demos; wait for them
   while [ ! -e "$R/cof/src_coffee_d0.hdf5" ]; do sleep 5; kill -0 "$a" 2> /dev/null || break; done
-  make "$R/s11/coffee_d0_trk_np.hdf5" augment --src "$R/cof/src_coffee_d0.hdf5" --n "$N" --seed 1 \
+  make_file "$R/s11/coffee_d0_trk_np.hdf5" augment --src "$R/cof/src_coffee_d0.hdf5" --n "$N" --seed 1 \
     --no-perturb --held-object-tracking --workers 1
 }
 

@@ -17,7 +17,7 @@
 # files plus those, on two threads (19 min), and a ninth adapter, the pod skill (rank 32, twice the
 # steps, 16 min). Its pod skill succeeded 0/50 alone, so the rest of that set was not made.
 #
-# The data files must exist (scripts/make_data_files.sh makes them, about 35 min); the reset
+# The data files must exist (scripts/make_data_files.sh makes them, 24 min); the reset
 # skills' data are made here if missing. FLARE (default build/bin/flare) picks the binary; FT_STEPS
 # and ADAPTER_STEPS (default 10000 and 6000), RESET_DIR (default out/s20: cubeC/, lid/, pod/),
 # RESET_AUG_N (the augmented demos per skill, default 500 for cube C and 200 for the lid) and
