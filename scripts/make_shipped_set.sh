@@ -52,6 +52,12 @@ if [ -n "$INIT" ] && [ ! -e "$INIT/model.safetensors" ]; then
 fi
 [ "$missing" = 0 ] || exit 2
 join() { local IFS=,; echo "$*"; }
+wait_all() {  # MESSAGE PID...: waits for every job (all finish first), then fails with MESSAGE if one did
+  local message=$1 status=0 pid
+  shift
+  for pid in "$@"; do wait "$pid" || status=1; done
+  [ "$status" = 0 ] || { echo "make_shipped_set: $message" >&2; exit 1; }
+}
 
 mkdir -p "$OUT/adapters"
 if [ -z "$INIT" ]; then
@@ -94,11 +100,7 @@ if [ "$WITH_POD" = 1 ]; then
   reset_data_a > "$OUT/reset_data_a.log" 2>&1 &
   ra=$!
   pod_data > "$OUT/reset_data_pod.log" 2>&1 &
-  rp=$!
-  status=0
-  wait $ra || status=1
-  wait $rp || status=1
-  if [ "$status" != 0 ]; then echo "make_shipped_set: the reset data failed; see $OUT/reset_data_*.log" >&2; exit 1; fi
+  wait_all "the reset data failed; see $OUT/reset_data_*.log" $ra $!
   FT_DATA+=("$C/aug.hdf5" "$L/aug.hdf5" "$P/pod2s_a.hdf5" "$P/pod2s_b.hdf5")
   echo "== $(date +%T) fine-tune of $INIT"
   "$F" train --data "$(join "${FT_DATA[@]}")" --init "$INIT" --out "$OUT" --steps "$FT_STEPS" --batch 256 \
@@ -110,11 +112,7 @@ else
     --lr 3e-4 --lr_schedule cosine --threads 1 --checkpoint_every 1000 &
   ft=$!
   reset_data_a > "$OUT/reset_data.log" 2>&1 &
-  rd=$!
-  status=0
-  wait $ft || status=1
-  wait $rd || status=1
-  if [ "$status" != 0 ]; then echo "make_shipped_set: the fine-tune or the reset data failed; see $OUT/reset_data.log" >&2; exit 1; fi
+  wait_all "the fine-tune or the reset data failed; see $OUT/reset_data.log" $ft $!
 fi
 
 T=(--steps "$ADAPTER_STEPS" --batch 256 --lr 1e-3 --lr_schedule cosine --rank 16 --threads 1)
@@ -157,9 +155,5 @@ queue_b() {
 queue_a > "$OUT/adapters_a.log" 2>&1 &
 a=$!
 queue_b > "$OUT/adapters_b.log" 2>&1 &
-b=$!
-status=0
-wait $a || status=1
-wait $b || status=1  # both queues finish before a failure is reported
-if [ "$status" != 0 ]; then echo "make_shipped_set: an adapter failed; see $OUT/adapters_a.log, $OUT/adapters_b.log" >&2; exit 1; fi
+wait_all "an adapter failed; see $OUT/adapters_a.log, $OUT/adapters_b.log" $a $!
 echo "== $(date +%T) done: $OUT (logs $OUT/adapters_a.log, $OUT/adapters_b.log)"
