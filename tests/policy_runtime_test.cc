@@ -135,6 +135,56 @@ TEST_F(TrainedModel, AResumeWithNoStepsLeftKeepsTheRunsLossFigures) {
   EXPECT_DOUBLE_EQ(log.at("final_loss").get<double>(), first->final_loss);
 }
 
+// A run stopped between checkpoints (here by an exception from its progress callback, as a kill
+// would) leaves no weights where a finished model is looked for, only its checkpoint, which loads
+// as a model of the checkpoint's step; the resume then finishes the same model as an unbroken run.
+TEST_F(TrainedModel, ARunStoppedMidWayLeavesOnlyItsCheckpointAndResumesToTheSameModel) {
+  const std::string whole = Fresh("unbroken"), dir = Fresh("stopped");
+  TrainOptions o = SmallOptions(*data_, whole, 200);
+  ASSERT_TRUE(Train(o).ok());
+  o.out_dir = dir;
+  o.on_step = [](int step, int, double, double) {
+    if (step == 150) throw std::runtime_error("stopped");
+  };
+  EXPECT_THROW(Train(o).IgnoreError(), std::runtime_error);
+  EXPECT_FALSE(fs::exists(dir + "/model.safetensors"));
+  EXPECT_FALSE(fs::exists(dir + "/policy_config.json"));
+  EXPECT_FALSE(fs::exists(dir + "/training_log.json"));
+  const auto state = nlohmann::json::parse(ReadBytes(dir + "/checkpoint/state.json"));
+  EXPECT_EQ(state.at("step").get<int>(), 100);
+  auto at_checkpoint = Policy::Load(dir + "/checkpoint");
+  ASSERT_TRUE(at_checkpoint.ok()) << at_checkpoint.status();
+  o.on_step = nullptr;
+  o.resume = true;
+  auto r = Train(o);
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_EQ(r->resumed_from, 100);
+  EXPECT_EQ(ReadBytes(whole + "/model.safetensors"), ReadBytes(dir + "/model.safetensors"));
+  EXPECT_TRUE(fs::exists(dir + "/training_log.json"));
+}
+
+// The same for an adapter: its PEFT files appear in the output only when its training finishes.
+TEST_F(TrainedModel, AnAdapterStoppedMidWayLeavesNoAdapterFilesInItsOutput) {
+  const std::string dir = Fresh("stopped_adapter");
+  TrainOptions a = SmallOptions(*shifted_, dir, 200);
+  a.backbone_dir = *model_;
+  a.adapter_name = "stopped";
+  a.rank = 2;
+  a.alpha = 4;
+  a.on_step = [](int step, int, double, double) {
+    if (step == 150) throw std::runtime_error("stopped");
+  };
+  EXPECT_THROW(Train(a).IgnoreError(), std::runtime_error);
+  EXPECT_FALSE(fs::exists(dir + "/" + kAdapterConfigFile));
+  EXPECT_FALSE(fs::exists(dir + "/" + kAdapterWeightsFile));
+  EXPECT_TRUE(fs::exists(dir + "/checkpoint/" + kAdapterConfigFile));
+  a.on_step = nullptr;
+  a.resume = true;
+  ASSERT_TRUE(Train(a).ok());
+  EXPECT_TRUE(fs::exists(dir + "/" + kAdapterConfigFile));
+  EXPECT_TRUE(fs::exists(dir + "/training_log.json"));
+}
+
 TEST_F(TrainedModel, UnknownLearningRateScheduleIsRejected) {
   TrainOptions o = SmallOptions(*data_, Fresh("bad_schedule"), 10);
   o.lr_schedule = "linear";

@@ -361,7 +361,8 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
       }
       return total / count;
     };
-    auto save = [&](int step) -> absl::Status {
+    // The trained weights (a model directory, or an adapter's PEFT files) into DIR.
+    auto write_weights = [&](const fs::path& dir) -> absl::Status {
       torch::NoGradGuard g;
       if (adapter_mode) {
         LoraConfig lc;
@@ -377,12 +378,20 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
           lc.action_mean = nz.act_mean;
           lc.action_std = nz.act_std;
         }
-        if (auto s = WritePeftAdapter(o.out_dir, internal::ToLoraAdapter(adapter, lc)); !s.ok()) return s;
-      } else {
-        if (auto s = WriteSafetensors((fs::path(o.out_dir) / kModelWeightsFile).string(), net->ToSafetensors()); !s.ok()) return s;
-        if (auto s = WriteFileAtomically((fs::path(o.out_dir) / kModelConfigFile).string(), ModelConfigToJson(config)); !s.ok()) return s;
+        return WritePeftAdapter(dir.string(), internal::ToLoraAdapter(adapter, lc));
       }
+      if (auto s = WriteSafetensors((dir / kModelWeightsFile).string(), net->ToSafetensors()); !s.ok()) return s;
+      return WriteFileAtomically((dir / kModelConfigFile).string(), ModelConfigToJson(config));
+    };
+    // A checkpoint: what a resume needs (the trainable tensors, Adam's state, the step and the loss
+    // windows), plus the weights of that step in a loadable form, so a run can be looked at mid-way
+    // (--model DIR/checkpoint, or the adapter's files copied). The output directory itself gets
+    // weights only when the run finishes, beside its training_log.json: a run stopped mid-way never
+    // leaves half-trained weights where a finished model is looked for.
+    auto save_checkpoint = [&](int step) -> absl::Status {
+      torch::NoGradGuard g;
       fs::create_directories(ckpt);
+      if (auto s = write_weights(ckpt); !s.ok()) return s;
       SafetensorsFile f;
       for (auto& [n, t] : named) f.tensors[n] = internal::ToRaw(*t);
       if (auto s = WriteSafetensors((ckpt / "trainable.safetensors").string(), f); !s.ok()) return s;
@@ -427,7 +436,7 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
       if ((step + 1) % o.eval_every == 0 || step + 1 == o.steps) last_valid = valid_loss();
       if (o.on_step) o.on_step(step + 1, o.steps, lv, last_valid);
       if ((step + 1) % o.checkpoint_every == 0 || step + 1 == o.steps) {
-        if (auto s = save(step + 1); !s.ok()) return s;
+        if (auto s = save_checkpoint(step + 1); !s.ok()) return s;
       }
     }
     auto mean_of = [](auto begin, auto end) {
@@ -440,6 +449,8 @@ absl::StatusOr<TrainReport> Train(const TrainOptions& o) {
     report.final_loss = mean_of(tail_losses.begin(), tail_losses.end());
     report.valid_loss = std::isnan(last_valid) ? valid_loss() : last_valid;
     report.seconds = NowS() - t_start;
+    // Also after a resume with no steps left: the weights are the checkpoint's, loaded above.
+    if (auto s = write_weights(o.out_dir); !s.ok()) return s;
     const json log = {{"steps", report.steps},           {"resumed_from", report.resumed_from},
                       {"train_demos", report.train_demos}, {"valid_demos", report.valid_demos},
                       {"train_samples", report.train_samples}, {"valid_samples", report.valid_samples},

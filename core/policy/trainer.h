@@ -39,7 +39,9 @@ struct TrainOptions {
   std::string lr_schedule = "constant";
   uint64_t seed = 0;
   int num_threads = 1;
-  int checkpoint_every = 2000;  // steps; the checkpoint lives in <out_dir>/checkpoint
+  // Steps; the checkpoint lives in <out_dir>/checkpoint and holds that step's weights in loadable
+  // form. <out_dir> gets the weights (with training_log.json) only when the run finishes.
+  int checkpoint_every = 2000;
   int eval_every = 1000;        // validation loss every this many steps
   bool resume = true;           // continue from <out_dir>/checkpoint when present
   int max_demos = 0;            // per file; 0 = all
