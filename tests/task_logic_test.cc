@@ -101,6 +101,8 @@ TEST(TaskLogicTest, CoffeeOodPredicates) {
   EXPECT_FALSE(TaskOodPredicates(TaskKind::kCoffee, jammed).at("pod_jammed"));
   FakeScene lid = CoffeeScene(0.0, 0.03, 0.2);
   EXPECT_TRUE(TaskOodPredicates(TaskKind::kCoffee, lid).at("lid_closed_on_unseated_pod"));
+  lid.moving.insert("coffee_pod");  // the closing lid still pushing it: not yet a failure
+  EXPECT_FALSE(TaskOodPredicates(TaskKind::kCoffee, lid).at("lid_closed_on_unseated_pod"));
   FakeScene toppled = CoffeeScene(0, 0, 2.0);
   toppled.Put("coffee_pod", -0.1, 0.2, kTableTop_m + 0.0243, Tilt(M_PI / 2));
   const auto p = TaskOodPredicates(TaskKind::kCoffee, toppled);
@@ -134,6 +136,9 @@ TEST(TaskLogicTest, ThreadingSuccessAndTripodPredicates) {
   const auto p = TaskOodPredicates(TaskKind::kThreading, s);
   EXPECT_TRUE(p.at("tripod_knocked_over"));
   EXPECT_TRUE(p.at("tripod_moved"));
+  s.moving.insert("tripod");  // still rocking: not yet knocked over, but moved
+  EXPECT_FALSE(TaskOodPredicates(TaskKind::kThreading, s).at("tripod_knocked_over"));
+  EXPECT_TRUE(TaskOodPredicates(TaskKind::kThreading, s).at("tripod_moved"));
 }
 
 TEST(TaskLogicTest, ThreePieceAssemblySuccessAndPredicates) {
@@ -148,9 +153,15 @@ TEST(TaskLogicTest, ThreePieceAssemblySuccessAndPredicates) {
   s.grasped.clear();
   s.Put("piece_1", 0.04, 0, kTableTop_m + 0.035, Tilt(0.4));
   EXPECT_TRUE(TaskOodPredicates(TaskKind::kThreePieceAssembly, s).at("t_block_tilted"));
+  s.moving.insert("piece_1");  // still wobbling: not yet tilted
+  EXPECT_FALSE(TaskOodPredicates(TaskKind::kThreePieceAssembly, s).at("t_block_tilted"));
+  s.moving.clear();
   s.Put("piece_1", 0.0, 0, kTableTop_m + 0.017);
   s.Put("piece_2", 0.05, 0.0, kTableTop_m + 0.11);  // resting off-centre on the assembly
   EXPECT_TRUE(TaskOodPredicates(TaskKind::kThreePieceAssembly, s).at("u_block_misplaced"));
+  s.moving.insert("piece_2");  // still sliding on the assembly
+  EXPECT_FALSE(TaskOodPredicates(TaskKind::kThreePieceAssembly, s).at("u_block_misplaced"));
+  s.moving.clear();
   s.Put("piece_2", 0.2, 0.2, kTableTop_m + 0.06);  // upright on the table: its starting state
   EXPECT_FALSE(TaskOodPredicates(TaskKind::kThreePieceAssembly, s).at("u_block_misplaced"));
 }

@@ -198,28 +198,31 @@ std::map<std::string, bool> TaskOodPredicates(TaskKind kind, const SceneQuery& s
       const Eigen::Vector3d holder = CoffeeHolderCenter_W(machine);
       const bool near_holder = HorizontalDistance_m(pod.p, holder) < 0.05 && pod.p.z() > machine.p.z() + 0.12;
       // On the table only: a pod that fell off it is out of every skill's reach (pod_off_table), however it lies.
-      // Both of the pod skill's predicates wait for the pod to rest, as cube C's does: a pod let go
-      // above the holder slides into its seat, and one knocked over rolls for a few steps.
+      // Every predicate of a reset skill waits for its object to rest, as cube C's does: a pod let
+      // go above the holder slides into its seat, one knocked over rolls for a few steps, and a lid
+      // pressed shut can still push a pod into its seat.
       const bool pod_at_rest = s.AtRest("coffee_pod");
       out["pod_toppled"] =
           !held && !near_holder && OnTable(pod) && AxisTiltFromVertical_rad(pod) > 45 * kDeg && pod_at_rest;
       out["pod_jammed"] = !held && near_holder && !seated && pod_at_rest;
       out["pod_off_table"] = !held && !near_holder && !OnTable(pod);
-      out["lid_closed_on_unseated_pod"] = s.LidAngle_rad() < 60 * kDeg && !seated;
+      out["lid_closed_on_unseated_pod"] = s.LidAngle_rad() < 60 * kDeg && !seated && pod_at_rest;
       break;
     }
     case TaskKind::kThreading: {
       const Pose tripod = s.ObjectPose_W("tripod"), start = s.InitialObjectPose_W("tripod");
-      out["tripod_knocked_over"] = TiltFromUp_rad(tripod) > 30 * kDeg;
+      // Knocked over once it rests: a bumped tripod rocks past the angle and back.
+      out["tripod_knocked_over"] = TiltFromUp_rad(tripod) > 30 * kDeg && s.AtRest("tripod");
       out["tripod_moved"] = HorizontalDistance_m(tripod.p, start.p) > 0.03;
       break;
     }
     case TaskKind::kThreePieceAssembly: {
       const Pose p1 = s.ObjectPose_W("piece_1"), p2 = s.ObjectPose_W("piece_2");
-      out["t_block_tilted"] = !s.IsGrasping("piece_1") && TiltFromUp_rad(p1) > 15 * kDeg;
+      // Both at rest only: a piece let go above the base wobbles into its seat.
+      out["t_block_tilted"] = !s.IsGrasping("piece_1") && TiltFromUp_rad(p1) > 15 * kDeg && s.AtRest("piece_1");
       const double d12 = HorizontalDistance_m(p1.p, p2.p);
       const bool resting_on_assembly = d12 < 0.12 && p2.p.z() > kTableTop_m + 0.075;
-      out["u_block_misplaced"] = !s.IsGrasping("piece_2") &&
+      out["u_block_misplaced"] = !s.IsGrasping("piece_2") && s.AtRest("piece_2") &&
                                  (TiltFromUp_rad(p2) > 20 * kDeg || (resting_on_assembly && d12 > 0.02));
       break;
     }

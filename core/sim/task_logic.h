@@ -59,6 +59,9 @@ bool HandAtHome(const Pose& X_WE, const Pose& X_WH, double tol_m);
 // Termination signals of a reset skill's subtasks: "grasp" (its anchor is held).
 std::map<std::string, int> ResetSkillSubtaskSignals(const TaskSpec& spec, const SceneQuery& scene);
 std::map<std::string, int> TaskSubtaskSignals(TaskKind kind, const SceneQuery& scene);
+// The failure states a reset skill answers. Each one about a free object (tilted, toppled, jammed,
+// knocked over, misplaced, a lid shut on an unseated pod) holds only once that object rests
+// (SceneQuery::AtRest): a transient on the way to a good state is no failure.
 std::map<std::string, bool> TaskOodPredicates(TaskKind kind, const SceneQuery& scene);
 
 // Coffee helpers, shared with the expert: is the pod seated in the holder?
