@@ -5,13 +5,16 @@
 # base adapter `<task>_noperturb` by the same recipe, then the closed loop with base, retry and
 # retry; the oracle too on a task without reset skills (it can only call a scene unrecoverable
 # there), since `flare eval` refuses the oracle for a task whose reset skills have no adapters.
-# Each task's results land in out/nine/<task>/eval (SQLite + report) and a line per method in
-# out/nine/rows.csv.
+# Each task's results land in out/nine/<task>/table1 (SQLite + report; not <task>/eval, which is
+# the pipeline's own closed-loop stage's, run later by `flare pipeline --from mine`) and a line per
+# method in out/nine/rows.csv.
 #   scripts/nine_tasks.sh [N demos, default 200] [adapter steps, default 3000] [trials, default 50]
 # Tasks: FLARE_TASKS="t1 t2 ..." (default: the six without shipped adapters); FLARE_WORKERS=N
-# workers for the augmentations and the evaluation (default 1). Each family gets its
-# shipped recipe (docs/results.md): stack and threading perturbation at every junction, stack_three at
-# half of them, coffee and three_piece_assembly at half with held-object tracking (both data sets).
+# workers for the augmentations and the evaluation (default 1); FLARE_NINE_OUT another output
+# directory than out/nine (a smoke run, 12 s: `FLARE_NINE_OUT=/tmp/nine FLARE_TASKS=stack_d1
+# scripts/nine_tasks.sh 3 5 1`). Each family gets its shipped recipe (docs/results.md): stack and
+# threading perturbation at every junction, stack_three at half of them, coffee and
+# three_piece_assembly at half with held-object tracking (both data sets).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 N=${1:-200} STEPS=${2:-3000} TRIALS=${3:-50}
@@ -19,7 +22,7 @@ BIN=${FLARE_BIN:-build/bin/flare}
 WORKERS=${FLARE_WORKERS:-1}
 MODEL=${FLARE_MODEL:-models/vla_lowdim}
 
-OUT=out/nine
+OUT=${FLARE_NINE_OUT:-out/nine}
 mkdir -p "$OUT"
 CSV=$OUT/rows.csv
 [[ -f $CSV ]] || echo "task,method,n_demos,adapter_steps,trials,successes,success_pct,wilson_lo,wilson_hi,data_s,eval_s" > "$CSV"
@@ -43,9 +46,9 @@ for task in ${FLARE_TASKS:-stack_d1 stack_three_d1 coffee_d1 threading_d0 three_
   METHODS=${FLARE_METHODS:-$(/usr/bin/python3 -c "import json,sys; print('base,retry' if json.load(open(sys.argv[1])).get('reset_skills') else 'base,retry,oracle')" "configs/tasks/$task.json")}
   t1=$(date +%s.%N)
   $BIN eval --models "$OUT/$task/model" --tasks "$task" --methods "$METHODS" --trials "$TRIALS" --concurrency "$WORKERS" \
-      --out "$OUT/$task/eval" --videos 1 > "$OUT/$task.eval.log" 2>&1
+      --out "$OUT/$task/table1" --videos 1 > "$OUT/$task.eval.log" 2>&1
   t2=$(date +%s.%N)
-  /usr/bin/python3 - "$task" "$METHODS" "$N" "$STEPS" "$OUT/$task/eval/results.sqlite" "$t0" "$t1" "$t2" >> "$CSV" <<'PY'
+  /usr/bin/python3 - "$task" "$METHODS" "$N" "$STEPS" "$OUT/$task/table1/results.sqlite" "$t0" "$t1" "$t2" >> "$CSV" <<'PY'
 import math, sqlite3, sys
 task, methods, n, steps, db, t0, t1, t2 = sys.argv[1:]
 z = 1.959963984540054
