@@ -17,11 +17,19 @@
 # files plus those, on two threads (19 min), and a ninth adapter, the pod skill (rank 32, twice the
 # steps, 16 min). Its pod skill succeeded 0/50 alone, so the rest of that set was not made.
 #
+# POD_BACKBONE=1 (session 25's route, not yet run at full size) trains the session-16 backbone
+# from scratch with the 300 pod demos in its data (made first), then goes on as WITH_POD=1: on this
+# backbone's recipe at 20000 steps the pod skill learned (9/50 alone; docs/results.md, "A pod skill
+# on a hidden-256 backbone trained from scratch with the pod demos"). It takes no INIT_DIR. Smoke
+# run (2 min): `POD_BACKBONE=1 BACKBONE_STEPS=20 FT_STEPS=20 ADAPTER_STEPS=20 RESET_DIR=/tmp/rs
+# RESET_AUG_N=3 POD_DEMOS=3 scripts/make_shipped_set.sh /tmp/ss`.
+#
 # The data files must exist (scripts/make_data_files.sh makes them, 24 min); the reset
 # skills' data are made here if missing. FLARE (default build/bin/flare) picks the binary; FT_STEPS
 # and ADAPTER_STEPS (default 10000 and 6000), RESET_DIR (default out/s20: cubeC/, lid/, pod/),
-# RESET_AUG_N (the augmented demos per skill, default 500 for cube C and 200 for the lid) and
-# POD_DEMOS (the expert pod demos per seed, default 150) shorten a smoke run.
+# RESET_AUG_N (the augmented demos per skill, default 500 for cube C and 200 for the lid),
+# POD_DEMOS (the expert pod demos per seed, default 150) and BACKBONE_STEPS (default 50000)
+# shorten a smoke run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:?usage: scripts/make_shipped_set.sh OUT_DIR [INIT_DIR]}
@@ -39,6 +47,12 @@ declare -A RETRY=([stack_d0]=out/still/stack_d0.hdf5 [stack_three_d0]=out/s19/st
 declare -A BASE=([stack_d0]=out/still/stack_d0_noperturb.hdf5 [stack_three_d0]=out/still/stack_three_d0_noperturb.hdf5
                  [coffee_d0]=out/s11/coffee_d0_trk_np.hdf5)
 WITH_POD=${WITH_POD:-0}
+POD_BACKBONE=${POD_BACKBONE:-0}
+BACKBONE_STEPS=${BACKBONE_STEPS:-50000}
+if [ "$POD_BACKBONE" = 1 ]; then
+  WITH_POD=1
+  if [ -n "$INIT" ]; then echo "make_shipped_set: POD_BACKBONE=1 trains its own backbone; give no INIT_DIR" >&2; exit 2; fi
+fi
 RESET_DIR=${RESET_DIR:-out/s20}
 C=$RESET_DIR/cubeC
 L=$RESET_DIR/lid
@@ -60,13 +74,6 @@ wait_all() {  # MESSAGE PID...: waits for every job (all finish first), then fai
 }
 
 mkdir -p "$OUT/adapters"
-if [ -z "$INIT" ]; then
-  INIT=$OUT/s16_backbone
-  echo "== $(date +%T) session-16 backbone"
-  "$F" train --data "$(join "${EXPERT[stack_d0]}" "${EXPERT[stack_three_d0]}" "${EXPERT[coffee_d0]}")" --out "$INIT" --steps 50000 --batch 256 --lr 1e-3 \
-    --lr_schedule cosine --hidden 256 --near_field_m 0.02 --still_cap_steps 10 --object_axes --threads 1 \
-    --checkpoint_every 1000
-fi
 
 skill_data() {  # DIR TASK SKILL SYNTHETIC_FAILURES AUGMENTED_N [augment flags]
   local dir=$1 task=$2 skill=$3 synthetic=$4 n=$5
@@ -93,13 +100,26 @@ reset_data_a() {
   skill_data "$L" coffee_d0 coffee_machine_lid 20 "${RESET_AUG_N:-200}"
 }
 
+if [ -z "$INIT" ]; then
+  INIT=$OUT/s16_backbone
+  BB_DATA=("${EXPERT[stack_d0]}" "${EXPERT[stack_three_d0]}" "${EXPERT[coffee_d0]}")
+  if [ "$POD_BACKBONE" = 1 ]; then
+    pod_data >> "$OUT/reset_data_pod.log" 2>&1 || { echo "make_shipped_set: the pod data failed; see $OUT/reset_data_pod.log" >&2; exit 1; }
+    BB_DATA+=("$P/pod2s_a.hdf5" "$P/pod2s_b.hdf5")
+  fi
+  echo "== $(date +%T) session-16 backbone on ${#BB_DATA[@]} files"
+  "$F" train --data "$(join "${BB_DATA[@]}")" --out "$INIT" --steps "$BACKBONE_STEPS" --batch 256 --lr 1e-3 \
+    --lr_schedule cosine --hidden 256 --near_field_m 0.02 --still_cap_steps 10 --object_axes --threads 1 \
+    --checkpoint_every 1000
+fi
+
 FT_DATA=("${EXPERT[stack_d0]}" "${EXPERT[stack_three_d0]}" "${EXPERT[coffee_d0]}"
          "${RETRY[stack_d0]}" "${RETRY[coffee_d0]}" "${RETRY[stack_three_d0]}")  # the order of the shipped run
 if [ "$WITH_POD" = 1 ]; then
   # The reset data, one job per core, then the fine-tune on both threads with the reset data in it.
   reset_data_a > "$OUT/reset_data_a.log" 2>&1 &
   ra=$!
-  pod_data > "$OUT/reset_data_pod.log" 2>&1 &
+  pod_data >> "$OUT/reset_data_pod.log" 2>&1 &
   wait_all "the reset data failed; see $OUT/reset_data_*.log" $ra $!
   FT_DATA+=("$C/aug.hdf5" "$L/aug.hdf5" "$P/pod2s_a.hdf5" "$P/pod2s_b.hdf5")
   echo "== $(date +%T) fine-tune of $INIT"
