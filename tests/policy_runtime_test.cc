@@ -135,6 +135,13 @@ TEST_F(TrainedModel, AResumeWithNoStepsLeftKeepsTheRunsLossFigures) {
   EXPECT_DOUBLE_EQ(log.at("final_loss").get<double>(), first->final_loss);
 }
 
+// A progress callback that stops a run at `step` the way a kill would: mid-way, from inside.
+auto ThrowAtStep(int stop_step) {
+  return [stop_step](int step, int, double, double) {
+    if (step == stop_step) throw std::runtime_error("stopped");
+  };
+}
+
 // A run stopped between checkpoints (here by an exception from its progress callback, as a kill
 // would) leaves no weights where a finished model is looked for, only its checkpoint, which loads
 // as a model of the checkpoint's step; the resume then finishes the same model as an unbroken run.
@@ -143,9 +150,7 @@ TEST_F(TrainedModel, ARunStoppedMidWayLeavesOnlyItsCheckpointAndResumesToTheSame
   TrainOptions o = SmallOptions(*data_, whole, 200);
   ASSERT_TRUE(Train(o).ok());
   o.out_dir = dir;
-  o.on_step = [](int step, int, double, double) {
-    if (step == 150) throw std::runtime_error("stopped");
-  };
+  o.on_step = ThrowAtStep(150);
   EXPECT_THROW(Train(o).IgnoreError(), std::runtime_error);
   EXPECT_FALSE(fs::exists(dir + "/model.safetensors"));
   EXPECT_FALSE(fs::exists(dir + "/policy_config.json"));
@@ -171,9 +176,7 @@ TEST_F(TrainedModel, AnAdapterStoppedMidWayLeavesNoAdapterFilesInItsOutput) {
   a.adapter_name = "stopped";
   a.rank = 2;
   a.alpha = 4;
-  a.on_step = [](int step, int, double, double) {
-    if (step == 150) throw std::runtime_error("stopped");
-  };
+  a.on_step = ThrowAtStep(150);
   EXPECT_THROW(Train(a).IgnoreError(), std::runtime_error);
   EXPECT_FALSE(fs::exists(dir + "/" + kAdapterConfigFile));
   EXPECT_FALSE(fs::exists(dir + "/" + kAdapterWeightsFile));
