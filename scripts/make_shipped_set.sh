@@ -1,11 +1,13 @@
 #!/bin/bash
-# Re-makes the default model set (models/vla_lowdim as shipped since session 20) into OUT_DIR:
-# the session-16 backbone (hidden 256, the three tasks' expert demos), fine-tuned whole on those
+# Re-makes a model set into OUT_DIR. `POD_BACKBONE=1 scripts/make_shipped_set.sh OUT_DIR` makes
+# the default set, models/vla_lowdim as shipped since session 26 (below); with neither mode flag
+# it makes the session-20 set (shipped in sessions 20-25; commit 6c76922's models/vla_lowdim): the
+# session-16 backbone (hidden 256, the three tasks' expert demos), fine-tuned whole on those
 # demos plus the three tasks' retry data; then the six task adapters on their augmented data with
 # replay of the expert demos, and the two reset skills (cube C, the lid). On this 2-core machine:
 # about 2 h for the session-16 backbone on one thread (skipped when INIT_DIR names one, e.g. commit
 # c1dcff0's models/vla_lowdim), 23 min for the fine-tune, then about 35 min for the eight adapters,
-# two at a time. The session-16 backbone and the fine-tune resume from their checkpoints when the
+# two at a time. The backbones and the fine-tune resume from their checkpoints when the
 # script is run again (OUT_DIR/checkpoint is left in place: leave it out when the set is copied to
 # models/).
 #
@@ -17,18 +19,20 @@
 # files plus those, on two threads (19 min), and a ninth adapter, the pod skill (rank 32, twice the
 # steps, 16 min). Its pod skill succeeded 0/50 alone, so the rest of that set was not made.
 #
-# POD_BACKBONE=1 (session 25's route, not yet run at full size) trains the session-16 backbone
-# from scratch with the 300 pod demos in its data (made first), then goes on as WITH_POD=1: on this
-# backbone's recipe at 20000 steps the pod skill learned (9/50 alone; docs/results.md, "A pod skill
-# on a hidden-256 backbone trained from scratch with the pod demos"). It takes no INIT_DIR. Smoke
-# run (2 min): `POD_BACKBONE=1 BACKBONE_STEPS=20 FT_STEPS=20 ADAPTER_STEPS=20 RESET_DIR=/tmp/rs
-# RESET_AUG_N=3 POD_DEMOS=3 scripts/make_shipped_set.sh /tmp/ss`.
+# POD_BACKBONE=1 makes the session-26 set (shipped; docs/results.md, "The session-26 set"): the
+# three reset skills' data first (one job per core), then a backbone trained from scratch on the
+# three tasks' expert demos plus the 300 pod demos (session 25's probe recipe: the session-16 flags
+# at 20000 steps, seed 1, two threads, about 80 min), then as WITH_POD=1 with that backbone as INIT
+# (the fine-tune on two threads, 19 min; the nine adapters two at a time, 38 min).
+# It takes no INIT_DIR. Smoke run (2 min): `POD_BACKBONE=1 BACKBONE_STEPS=20 FT_STEPS=20
+# ADAPTER_STEPS=20 RESET_DIR=/tmp/rs RESET_AUG_N=3 POD_DEMOS=3 scripts/make_shipped_set.sh /tmp/ss`.
 #
 # The data files must exist (scripts/make_data_files.sh makes them, 24 min); the reset
 # skills' data are made here if missing. FLARE (default build/bin/flare) picks the binary; FT_STEPS
 # and ADAPTER_STEPS (default 10000 and 6000), RESET_DIR (default out/s20: cubeC/, lid/, pod/),
 # RESET_AUG_N (the augmented demos per skill, default 500 for cube C and 200 for the lid),
-# POD_DEMOS (the expert pod demos per seed, default 150) and BACKBONE_STEPS (default 50000)
+# POD_DEMOS (the expert pod demos per seed, default 150) and BACKBONE_STEPS (default 50000, or
+# 20000 with POD_BACKBONE=1)
 # shorten a smoke run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -48,10 +52,12 @@ declare -A BASE=([stack_d0]=out/still/stack_d0_noperturb.hdf5 [stack_three_d0]=o
                  [coffee_d0]=out/s11/coffee_d0_trk_np.hdf5)
 WITH_POD=${WITH_POD:-0}
 POD_BACKBONE=${POD_BACKBONE:-0}
-BACKBONE_STEPS=${BACKBONE_STEPS:-50000}
 if [ "$POD_BACKBONE" = 1 ]; then
   WITH_POD=1
   if [ -n "$INIT" ]; then echo "make_shipped_set: POD_BACKBONE=1 trains its own backbone; give no INIT_DIR" >&2; exit 2; fi
+  BACKBONE_STEPS=${BACKBONE_STEPS:-20000}
+else
+  BACKBONE_STEPS=${BACKBONE_STEPS:-50000}
 fi
 RESET_DIR=${RESET_DIR:-out/s20}
 C=$RESET_DIR/cubeC
@@ -100,17 +106,25 @@ reset_data_a() {
   skill_data "$L" coffee_d0 coffee_machine_lid 20 "${RESET_AUG_N:-200}"
 }
 
-if [ -z "$INIT" ]; then
+BB_FLAGS=(--batch 256 --lr 1e-3 --lr_schedule cosine --hidden 256 --near_field_m 0.02 --still_cap_steps 10
+          --object_axes --checkpoint_every 1000)  # the session-16 backbone's
+BB_DATA=("${EXPERT[stack_d0]}" "${EXPERT[stack_three_d0]}" "${EXPERT[coffee_d0]}")
+if [ "$POD_BACKBONE" = 1 ]; then
+  # Every reset skill's data first, one job per core (the backbone needs the pod demos), then the
+  # backbone on both threads.
+  reset_data_a > "$OUT/reset_data_a.log" 2>&1 &
+  ra=$!
+  pod_data >> "$OUT/reset_data_pod.log" 2>&1 &
+  wait_all "the reset data failed; see $OUT/reset_data_*.log" $ra $!
+  INIT=$OUT/pod_backbone
+  BB_DATA+=("$P/pod2s_a.hdf5" "$P/pod2s_b.hdf5")
+  echo "== $(date +%T) backbone from scratch on ${#BB_DATA[@]} files"
+  "$F" train --data "$(join "${BB_DATA[@]}")" --out "$INIT" --steps "$BACKBONE_STEPS" "${BB_FLAGS[@]}" \
+    --seed 1 --threads 2
+elif [ -z "$INIT" ]; then
   INIT=$OUT/s16_backbone
-  BB_DATA=("${EXPERT[stack_d0]}" "${EXPERT[stack_three_d0]}" "${EXPERT[coffee_d0]}")
-  if [ "$POD_BACKBONE" = 1 ]; then
-    pod_data >> "$OUT/reset_data_pod.log" 2>&1 || { echo "make_shipped_set: the pod data failed; see $OUT/reset_data_pod.log" >&2; exit 1; }
-    BB_DATA+=("$P/pod2s_a.hdf5" "$P/pod2s_b.hdf5")
-  fi
   echo "== $(date +%T) session-16 backbone on ${#BB_DATA[@]} files"
-  "$F" train --data "$(join "${BB_DATA[@]}")" --out "$INIT" --steps "$BACKBONE_STEPS" --batch 256 --lr 1e-3 \
-    --lr_schedule cosine --hidden 256 --near_field_m 0.02 --still_cap_steps 10 --object_axes --threads 1 \
-    --checkpoint_every 1000
+  "$F" train --data "$(join "${BB_DATA[@]}")" --out "$INIT" --steps "$BACKBONE_STEPS" "${BB_FLAGS[@]}" --threads 1
 fi
 
 FT_DATA=("${EXPERT[stack_d0]}" "${EXPERT[stack_three_d0]}" "${EXPERT[coffee_d0]}"

@@ -49,24 +49,30 @@ int SuccessesOnFourSeeds(const std::string& set, const std::string& task, const 
 }
 
 // models/vla_lowdim, the default set (README, scripts/run.sh, docker-compose): a task adapter and a
-// base adapter for each of the three default tasks, and the two reset skills the closed loop uses.
-TEST(ShippedModels, TheDefaultSetHasEveryDefaultTasksAdaptersAndBothResetSkills) {
+// base adapter for each of the three default tasks, and the three reset skills the closed loop uses
+// (since session 26 the pod's too, at twice the rank).
+TEST(ShippedModels, TheDefaultSetHasEveryDefaultTasksAdaptersAndThreeResetSkills) {
   auto policy = LoadShipped("vla_lowdim");
   ASSERT_NE(policy, nullptr);
   const auto list = policy->ListAdapters();
-  ASSERT_EQ(list.size(), 8u);
+  ASSERT_EQ(list.size(), 9u);
   for (const char* id : {"stack_d0", "stack_d0_noperturb", "stack_three_d0", "stack_three_d0_noperturb", "coffee_d0",
                          "coffee_d0_noperturb"}) {
     const AdapterInfo* a = Find(list, id);
     ASSERT_NE(a, nullptr) << id;
     EXPECT_EQ(a->reset_object, "") << id;
+    EXPECT_EQ(a->rank, 16) << id;
   }
   const AdapterInfo* cube = Find(list, "stack_three_d0_reset_cubeC");
   const AdapterInfo* lid = Find(list, "coffee_d0_reset_coffee_machine_lid");
+  const AdapterInfo* pod = Find(list, "coffee_d0_reset_coffee_pod");
   ASSERT_NE(cube, nullptr);
   ASSERT_NE(lid, nullptr);
+  ASSERT_NE(pod, nullptr);
   EXPECT_EQ(cube->reset_object, "cubeC");
   EXPECT_EQ(lid->reset_object, "coffee_machine_lid");
+  EXPECT_EQ(pod->reset_object, "coffee_pod");
+  EXPECT_EQ(pod->rank, 32);
 }
 
 // Its stack_d0 retry adapter succeeds about nine times in ten under `flare rollout`
@@ -202,10 +208,11 @@ TEST(ShippedModels, ThePodSetHasTiltFeaturesTheCoffeeAdaptersAndThePodSkill) {
   EXPECT_EQ(pod->reset_object, "coffee_pod");
 }
 
-// The pod skill infers from a scene with the pod knocked over (the topple fault of the
-// robustness runs), and its first action is finite and inside the action range.
-TEST(ShippedModels, ThePodSkillActsOnAToppledPod) {
-  auto policy = LoadShipped("vla_lowdim_pod");
+// The pod skill of a set (the default one and the pod set each have one) infers from a scene with
+// the pod knocked over (the topple fault of the robustness runs), and its first action is finite
+// and inside the action range.
+void ExpectThePodSkillActsOnAToppledPod(const std::string& set) {
+  auto policy = LoadShipped(set);
   ASSERT_NE(policy, nullptr);
   auto spec = sim::LoadTaskSpec(sim::DefaultTaskConfigDir(), "coffee_d0");
   ASSERT_TRUE(spec.ok()) << spec.status();
@@ -225,6 +232,10 @@ TEST(ShippedModels, ThePodSkillActsOnAToppledPod) {
     EXPECT_LE(std::abs(x), 1.0 + 1e-9);
   }
 }
+
+TEST(ShippedModels, ThePodSetsPodSkillActsOnAToppledPod) { ExpectThePodSkillActsOnAToppledPod("vla_lowdim_pod"); }
+
+TEST(ShippedModels, TheDefaultSetsPodSkillActsOnAToppledPod) { ExpectThePodSkillActsOnAToppledPod("vla_lowdim"); }
 
 // Its coffee_d0 retry adapter succeeds 71/100 under `flare rollout` (docs/reset.md); on these
 // four seeds it succeeds at least twice (3 of 4 when this test was written).
