@@ -179,6 +179,15 @@ int RunEval(const std::vector<std::string>& argv) {
     absl::StrAppend(&report, "\nThe methods trial by trial (the same seeds; an episode only one of two methods won ",
                     "is a discordant pair; p is the exact two-sided McNemar test on them):\n\n", paired);
   }
+  std::string resets_md;
+  if (absl::StatusOr<std::vector<orch::ResetSummary>> resets = orch::SummarizeResets(*rows); !resets.ok()) {
+    std::fprintf(stderr, "flare eval: the resets per skill are left out of the report: %s\n",
+                 resets.status().ToString().c_str());
+  } else if (!resets->empty()) {
+    resets_md = orch::MarkdownResets(*resets) + "\n";
+    absl::StrAppend(&report, "\nThe resets per reset skill (from each episode's recorded transitions; a reset "
+                    "ends by the skill's success, by running out its budget, or with the episode):\n\n", resets_md);
+  }
   for (const auto& [path, content] :
        std::vector<std::pair<std::string, std::string>>{{spec.out_dir + "/report.md", report},
                                                         {spec.out_dir + "/results.json", orch::SummaryJson(cells)},
@@ -190,7 +199,7 @@ int RunEval(const std::vector<std::string>& argv) {
       !s.ok()) {
     return Fail(s);
   }
-  std::printf("%s\n%s\n%s", table.c_str(), detail.c_str(), paired.c_str());
+  std::printf("%s\n%s\n%s%s", table.c_str(), detail.c_str(), paired.c_str(), resets_md.c_str());
   std::printf("ran %d episode(s) in %.0f s (%d skipped as already stored, %d infrastructure retries): %.0f episodes/hour\n",
               stats->episodes_run, stats->wall_s, stats->skipped, stats->infra_retries,
               stats->wall_s > 0 ? 3600.0 * stats->episodes_run / stats->wall_s : 0.0);

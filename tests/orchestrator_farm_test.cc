@@ -2,12 +2,15 @@
 // duplicating episodes, infrastructure retries on another replica, spec validation, reports.
 #include "core/orchestrator/eval_farm.h"
 
+#include <gmock/gmock.h>
 #include <gtest/gtest.h>
 #include <unistd.h>
 
 #include <filesystem>
 #include <opencv2/imgcodecs.hpp>
 
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
 #include "core/orchestrator/report.h"
 #include "core/sim/task_spec.h"
 #include "tests/orchestrator_fakes.h"
@@ -281,6 +284,82 @@ TEST(ReportTest, MethodsAreComparedTrialByTrial) {
   EXPECT_DOUBLE_EQ(pairs[0].p_value, 0.25);  // 2 * (1/2)^3
   EXPECT_NE(MarkdownPaired(pairs).find("| coffee_d0 | retry | oracle | 7 | 0 | 3 | 0.25 |"), std::string::npos)
       << MarkdownPaired(pairs);
+}
+
+// One transition as the episode runner stores it (episode.cc); the report reads from, to, trigger
+// and object.
+std::string Transition(const std::string& from, const std::string& to, const std::string& trigger,
+                       const std::string& object) {
+  return absl::StrCat(R"({"from":")", from, R"(","to":")", to, R"(","trigger":")", trigger, R"(","object":")",
+                      object, R"(","sim_step":0,"verdict":"","wall_s":0})");
+}
+
+EpisodeRow WithEvents(const std::string& method, int trial, const std::string& outcome,
+                      const std::vector<std::string>& transitions) {
+  EpisodeRow r;
+  r.task_id = "coffee_d0";
+  r.method = method;
+  r.trial = trial;
+  r.outcome = outcome;
+  r.events_json = "[" + absl::StrJoin(transitions, ",") + "]";
+  return r;
+}
+
+std::vector<std::string> Reset(const std::string& object, const std::string& ending) {
+  return {Transition("TASK", "SWAP_TO_RESET", "ood_confirmed", object),
+          Transition("SWAP_TO_RESET", "RESET", "swap_done", object),
+          Transition("RESET", "SWAP_TO_TASK", ending, object), Transition("SWAP_TO_TASK", "TASK", "swap_done", object)};
+}
+
+std::vector<std::string> Concat(std::vector<std::string> a, const std::vector<std::string>& b) {
+  a.insert(a.end(), b.begin(), b.end());
+  return a;
+}
+
+TEST(ReportTest, ResetsAreCountedPerSkillAndByHowTheyEnded) {
+  const std::string begin = Transition("START", "TASK", "begin", "");
+  std::vector<EpisodeRow> rows = {
+      // two pod resets in one won episode: one ran out its budget, one ended by the skill's success
+      WithEvents("oracle", 0, "success",
+                 Concat(Concat({begin}, Reset("coffee_pod", "reset_budget_spent")), Reset("coffee_pod", "scene_valid"))),
+      // a lid reset and a pod reset cut short by the horizon, in a lost episode
+      WithEvents("oracle", 1, "failure",
+                 Concat(Concat({begin}, Reset("coffee_machine_lid", "scene_valid")),
+                        {Transition("TASK", "SWAP_TO_RESET", "ood_confirmed", "coffee_pod"),
+                         Transition("SWAP_TO_RESET", "RESET", "swap_done", "coffee_pod"),
+                         Transition("RESET", "FAILURE", "horizon", "coffee_pod")})),
+      WithEvents("retry", 0, "success", {begin}),                  // no reset
+      WithEvents("oracle", 2, "error", {"not json"}),              // errors add nothing
+  };
+  absl::StatusOr<std::vector<ResetSummary>> resets = SummarizeResets(rows);
+  ASSERT_TRUE(resets.ok()) << resets.status();
+  ASSERT_EQ(resets->size(), 2u);
+  const ResetSummary& pod = (*resets)[0];
+  EXPECT_EQ(pod.object, "coffee_pod");
+  EXPECT_EQ(pod.method, "oracle");
+  EXPECT_EQ(pod.started, 3);
+  EXPECT_EQ(pod.ended_by_success, 1);
+  EXPECT_EQ(pod.ended_by_budget, 1);
+  EXPECT_EQ(pod.episodes, 2);
+  EXPECT_EQ(pod.episodes_won, 1);
+  const ResetSummary& lid = (*resets)[1];
+  EXPECT_EQ(lid.object, "coffee_machine_lid");
+  EXPECT_EQ(lid.started, 1);
+  EXPECT_EQ(lid.ended_by_success, 1);
+  EXPECT_EQ(lid.episodes, 1);
+  EXPECT_EQ(lid.episodes_won, 0);
+  EXPECT_NE(MarkdownResets(*resets).find("| coffee_d0 | oracle | coffee_pod | 3 | 1 | 1 | 2 | 1 |"), std::string::npos)
+      << MarkdownResets(*resets);
+}
+
+TEST(ReportTest, ResetsOfUnreadableEventsAreRejectedNamingTheEpisode) {
+  absl::StatusOr<std::vector<ResetSummary>> not_json = SummarizeResets({WithEvents("oracle", 3, "failure", {"{"})});
+  EXPECT_EQ(not_json.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(not_json.status().message(), ::testing::HasSubstr("coffee_d0 oracle trial 3"));
+  absl::StatusOr<std::vector<ResetSummary>> no_trigger =
+      SummarizeResets({WithEvents("oracle", 4, "failure", {R"({"from":"TASK","to":"SWAP_TO_RESET","object":"x"})"})});
+  EXPECT_EQ(no_trigger.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(no_trigger.status().message(), ::testing::HasSubstr("\"trigger\" in transition 0"));
 }
 
 }  // namespace

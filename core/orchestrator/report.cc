@@ -15,6 +15,7 @@
 #include "core/common/file_io.h"
 #include "absl/strings/str_format.h"
 #include "core/common/stats.h"
+#include "core/orchestrator/recovery_fsm.h"
 #include "nlohmann/json.hpp"
 
 namespace flare::orch {
@@ -113,6 +114,69 @@ std::string MarkdownPaired(const std::vector<PairedComparison>& pairs) {
   for (const PairedComparison& c : pairs) {
     md += absl::StrFormat("| %s | %s | %s | %d | %d | %d | %s |\n", c.task_id, c.method_a, c.method_b, c.trials,
                           c.only_a, c.only_b, c.only_a + c.only_b == 0 ? "-" : absl::StrFormat("%.3g", c.p_value));
+  }
+  return md;
+}
+
+absl::StatusOr<std::vector<ResetSummary>> SummarizeResets(const std::vector<EpisodeRow>& rows) {
+  using Key = std::tuple<std::string, std::string, std::string>;  // task, method, object
+  std::vector<Key> order;
+  std::map<Key, ResetSummary> at;
+  const std::string to_reset = ModeName(Mode::kSwapToReset), in_reset = ModeName(Mode::kReset),
+                    to_task = ModeName(Mode::kSwapToTask), success = TriggerName(Trigger::kSceneValid),
+                    budget = TriggerName(Trigger::kResetBudgetSpent);
+  for (const EpisodeRow& r : rows) {
+    if (r.outcome == "error" || r.events_json.empty()) continue;
+    auto bad = [&](const std::string& what) {
+      return absl::InvalidArgumentError(absl::StrCat("episode ", r.task_id, " ", r.method, " trial ", r.trial,
+                                                     ": its events ", what));
+    };
+    const nlohmann::json events = nlohmann::json::parse(r.events_json, nullptr, /*allow_exceptions=*/false);
+    if (events.is_discarded()) return bad("are not JSON");
+    if (!events.is_array()) return bad("are not a JSON array");
+    std::vector<std::string> seen;  // the objects reset in this episode
+    std::string current;            // the object of the reset under way
+    for (size_t i = 0; i < events.size(); ++i) {
+      const nlohmann::json& e = events[i];
+      for (const char* field : {"from", "to", "trigger", "object"}) {
+        if (!e.is_object() || !e.contains(field) || !e[field].is_string()) {
+          return bad(absl::StrCat("hold no string \"", field, "\" in transition ", i));
+        }
+      }
+      const std::string from = e["from"], to = e["to"], trigger = e["trigger"];
+      if (to == to_reset) {
+        current = e["object"];
+        const Key key{r.task_id, r.method, current};
+        AddUnique(order, key);
+        ResetSummary& s = at[key];
+        std::tie(s.task_id, s.method, s.object) = key;
+        ++s.started;
+        AddUnique(seen, current);
+      } else if (from == in_reset && to == to_task) {
+        ResetSummary& s = at[{r.task_id, r.method, current}];
+        s.ended_by_success += trigger == success;
+        s.ended_by_budget += trigger == budget;
+      }
+    }
+    for (const std::string& object : seen) {
+      ResetSummary& s = at[{r.task_id, r.method, object}];
+      ++s.episodes;
+      s.episodes_won += r.outcome == "success";
+    }
+  }
+  std::vector<ResetSummary> out;
+  for (const Key& key : order) out.push_back(at[key]);
+  return out;
+}
+
+std::string MarkdownResets(const std::vector<ResetSummary>& resets) {
+  std::string md =
+      "| task | method | reset object | resets started | ended by the skill's success | ran out the budget | "
+      "episodes with one | of them won |\n"
+      "|---|---|---|---|---|---|---|---|\n";
+  for (const ResetSummary& s : resets) {
+    md += absl::StrFormat("| %s | %s | %s | %d | %d | %d | %d | %d |\n", s.task_id, s.method, s.object, s.started,
+                          s.ended_by_success, s.ended_by_budget, s.episodes, s.episodes_won);
   }
   return md;
 }

@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "absl/status/status.h"
+#include "absl/status/statusor.h"
 #include "core/orchestrator/results_db.h"
 
 namespace flare::orch {
@@ -52,6 +53,24 @@ struct PairedComparison {
 std::vector<PairedComparison> ComparePaired(const std::vector<EpisodeRow>& rows);
 // One row per pair: "only A / only B of N paired trials, p".
 std::string MarkdownPaired(const std::vector<PairedComparison>& pairs);
+
+// The resets of each (task, method, reset object), read from the state machine's transitions that
+// every episode stores (EpisodeRow::events_json): how each reset ended, and how the episodes that
+// had one ended. The cell totals (CellSummary) cannot tell the skills apart or a reset that ran out
+// its budget from one the episode's end cut short.
+struct ResetSummary {
+  std::string task_id, method, object;
+  int started = 0;
+  int ended_by_success = 0;  // the skill's success condition (trigger scene_valid)
+  int ended_by_budget = 0;   // the reset budget ran out and the task adapter took over
+  int episodes = 0;          // episodes with at least one reset of this object
+  int episodes_won = 0;      // of those, the ones that succeeded
+};
+// In the order (task, method, object) first appear; episodes that ended in an error add nothing.
+// InvalidArgument naming the episode (task, method, trial) when its events are not a JSON array
+// of objects with string "from", "to", "trigger" and "object".
+absl::StatusOr<std::vector<ResetSummary>> SummarizeResets(const std::vector<EpisodeRow>& rows);
+std::string MarkdownResets(const std::vector<ResetSummary>& resets);
 
 // Writes a grouped bar chart (tasks on x, one bar per method, Wilson intervals as whiskers).
 absl::Status WriteBarChartPng(const std::vector<CellSummary>& cells, const std::string& title,
