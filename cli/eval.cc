@@ -7,6 +7,7 @@
 #include <mutex>
 #include <set>
 
+#include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -185,7 +186,7 @@ int RunEval(const std::vector<std::string>& argv) {
                  resets.status().ToString().c_str());
   } else if (!resets->empty()) {
     resets_md = orch::MarkdownResets(*resets) + "\n";
-    absl::StrAppend(&report, "\nThe resets per reset skill (from each episode's recorded transitions; a reset "
+    absl::StrAppend(&report, absl::EndsWith(report, "\n\n") ? "" : "\n", "The resets per reset skill (from each episode's recorded transitions; a reset "
                     "ends by the skill's success, by running out its budget, or with the episode):\n\n", resets_md);
   }
   for (const auto& [path, content] :
