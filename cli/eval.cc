@@ -186,8 +186,9 @@ int RunEval(const std::vector<std::string>& argv) {
                  resets.status().ToString().c_str());
   } else if (!resets->empty()) {
     resets_md = orch::MarkdownResets(*resets) + "\n";
-    absl::StrAppend(&report, absl::EndsWith(report, "\n\n") ? "" : "\n", "The resets per reset skill (from each episode's recorded transitions; a reset "
-                    "ends by the skill's success, by running out its budget, or with the episode):\n\n", resets_md);
+    absl::StrAppend(&report, absl::EndsWith(report, "\n\n") ? "" : "\n",
+                    "The resets per reset skill (from each episode's recorded transitions; a reset ends by the ",
+                    "skill's success, by running out its budget, or with the episode):\n\n", resets_md);
   }
   for (const auto& [path, content] :
        std::vector<std::pair<std::string, std::string>>{{spec.out_dir + "/report.md", report},
