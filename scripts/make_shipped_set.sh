@@ -131,7 +131,7 @@ FT_DATA=("${EXPERT[stack_d0]}" "${EXPERT[stack_three_d0]}" "${EXPERT[coffee_d0]}
          "${RETRY[stack_d0]}" "${RETRY[coffee_d0]}" "${RETRY[stack_three_d0]}")  # the order of the shipped run
 if [ "$WITH_POD" = 1 ]; then
   # The reset data, one job per core, then the fine-tune on both threads with the reset data in it.
-  reset_data_a > "$OUT/reset_data_a.log" 2>&1 &
+  reset_data_a >> "$OUT/reset_data_a.log" 2>&1 &
   ra=$!
   pod_data >> "$OUT/reset_data_pod.log" 2>&1 &
   wait_all "the reset data failed; see $OUT/reset_data_*.log" $ra $!
