@@ -4,6 +4,8 @@
 // failure goes through an arbiter backend (the oracle by default): every analysis is written to
 // <out>/analyses.jsonl, and the reset ones to <out>/failures.jsonl, the mined-failures file that
 // `flare reset-assets --from` reads (core/reset/mining.h). <out>/summary.json counts outcomes, strategies and reset objects.
+// With --fault (the list `flare eval --fault` takes) every episode gets those faults at those steps,
+// so the failures mined are the ones the faults cause (a pod dropped near the holder, say).
 // With --episodes, every failure is also written as an arbiter episode file (frames as JPEG, the
 // privileged snapshot of each frame) under <out>/episodes/, with <out>/labels_<backend>.jsonl
 // holding the backend's analyses in the labels format `flare arbiter-eval` reads (with the oracle,
@@ -47,9 +49,11 @@ struct MinedEpisode {
   bool success = false;
 };
 
-// One policy episode, recorded the way `flare demos` records an expert's.
+// One policy episode, recorded the way `flare demos` records an expert's; each fault is injected
+// just before its step's observation, with the episode's own draw (as `flare eval --fault`).
 absl::Status RunOne(policy::Policy* policy, sim::Env& env, const std::string& adapter, const std::string& instruction,
-                    int exec_steps, int frames_every, bool images, uint64_t seed, MinedEpisode* out) {
+                    int exec_steps, int frames_every, bool images, const std::vector<std::pair<int, sim::Fault>>& faults,
+                    uint64_t seed, MinedEpisode* out) {
   if (auto s = env.Reset(seed); !s.ok()) return s;
   policy::PolicyRunner runner(policy, adapter, instruction, exec_steps);
   data::EpisodeRecord& rec = out->record;
@@ -57,6 +61,10 @@ absl::Status RunOne(policy::Policy* policy, sim::Env& env, const std::string& ad
   out->seed = seed;
   const sim::TaskSpec& spec = env.spec();
   for (int t = 0; t < spec.horizon_steps; ++t) {
+    for (const auto& [fault_step, fault] : faults) {
+      if (fault_step != t) continue;
+      if (auto s = env.InjectFault(sim::FaultForEpisode(fault, seed)); !s.ok()) return s;
+    }
     const bool frame = t % frames_every == 0;
     sim::Observation obs = env.Observe(frame && images);
     if (frame) {
@@ -113,7 +121,7 @@ int Fail(const absl::Status& s) {
 int RunMine(const std::vector<std::string>& argv) {
   std::vector<std::string> with_value = {"task", "model", "adapter", "n", "seed", "out", "workers", "threads",
                                          "backend", "frames_every", "exec", "timeout_s", "config_dir", "prompt_dir",
-                                         "image_size"};
+                                         "image_size", "fault"};
   for (const auto& f : ArbiterBackendOptions()) with_value.push_back(f);
   auto args = ParseArgs(argv, with_value, {"images", "episodes", "no_json_schema"});
   if (!args.ok()) return Fail(args.status());
@@ -138,9 +146,27 @@ int RunMine(const std::vector<std::string>& argv) {
   if (*image_size < 16 || *image_size > 1024) {
     return Fail(absl::InvalidArgumentError(absl::StrCat("--image_size must be in [16, 1024] pixels, got ", *image_size)));
   }
+  std::vector<std::pair<int, sim::Fault>> faults;
+  if (args->Has("fault")) {
+    auto parsed = ParseFaultList(args->Get("fault"));
+    if (!parsed.ok()) return Fail(parsed.status());
+    faults = *std::move(parsed);
+  }
+  // The faults as the provenance of every mined failure and the summary name them.
+  json faults_json = json::array();
+  for (const auto& [step, f] : faults) {
+    faults_json.push_back({{"kind", sim::FaultKindName(f.kind)}, {"step", step}, {"object", f.object},
+                           {"magnitude", f.magnitude}});
+  }
   const std::string config_dir = args->Get("config_dir", sim::DefaultTaskConfigDir());
   auto spec = sim::LoadTaskSpec(config_dir, args->Get("task"));
   if (!spec.ok()) return Fail(spec.status());
+  for (const auto& [step, f] : faults) {
+    if (step >= spec->horizon_steps) {
+      return Fail(absl::InvalidArgumentError(absl::StrCat("--fault step ", step, " is past the ", spec->horizon_steps,
+                                                          "-step horizon of ", spec->id)));
+    }
+  }
   const std::string backend = args->Get("backend", "oracle");
   auto catalog = arbiter::TaskCatalog::Load(config_dir, args->Get("prompt_dir"));
   if (!catalog.ok()) return Fail(catalog.status());
@@ -184,7 +210,7 @@ int RunMine(const std::vector<std::string>& argv) {
       return;
     }
     for (int i = next++; i < *n; i = next++) {
-      absl::Status s = RunOne(policy->get(), **env, adapter, instruction, *exec, *frames_every, images,
+      absl::Status s = RunOne(policy->get(), **env, adapter, instruction, *exec, *frames_every, images, faults,
                               static_cast<uint64_t>(*seed) + i, &episodes[i]);
       std::lock_guard<std::mutex> l(mu);
       if (!s.ok() && first_error.ok()) first_error = s;
@@ -256,7 +282,7 @@ int RunMine(const std::vector<std::string>& argv) {
                                       {"reset_object", reset ? json(a->reset_object) : json()},
                                       {"failure_timestep", a->failure_timestep}}},
                            {"fault", {{"source", "policy rollout"}, {"adapter", adapter}, {"seed", e.seed},
-                                      {"labelled_by", a->backend}}}};
+                                      {"faults", faults_json}, {"labelled_by", a->backend}}}};
         absl::StrAppend(&labels_text, line.dump(), "\n");
       } else {
         ++labels_skipped;
@@ -269,7 +295,8 @@ int RunMine(const std::vector<std::string>& argv) {
     f.dataset_path = dataset;
     f.demo = absl::StrCat("demo_", i);
     f.analysis = *a;
-    f.fault_json = json({{"source", "policy rollout"}, {"adapter", adapter}, {"seed", e.seed}}).dump();
+    f.fault_json =
+        json({{"source", "policy rollout"}, {"adapter", adapter}, {"seed", e.seed}, {"faults", faults_json}}).dump();
     failures.push_back(std::move(f));
   }
   analysis.Finish();
@@ -297,6 +324,7 @@ int RunMine(const std::vector<std::string>& argv) {
                         {"failures", n_fail},
                         {"backend", (*analyst)->backend()},
                         {"from_privileged_state", (*analyst)->from_privileged_state()},
+                        {"faults", faults_json},
                         {"strategies", by_strategy},
                         {"reset_objects", by_object},
                         {"analysis_errors", analysis_errors},
@@ -324,7 +352,7 @@ int RunMine(const std::vector<std::string>& argv) {
 
 const CommandRegistrar kMine("mine",
                              "mine --task T --model DIR [--adapter A] [--n 200] --out DIR [--backend oracle] "
-                             "[--workers W] [--episodes [--image_size PX]]   reset pipeline stages 1-2: policy rollouts kept, failures analysed",
+                             "[--workers W] [--fault KIND:STEP[:OBJECT[:M]]] [--episodes [--image_size PX]]   reset pipeline stages 1-2: policy rollouts kept, failures analysed",
                              &RunMine);
 
 }  // namespace

@@ -183,6 +183,44 @@ TEST(Extraction, RestoredStateGivesTheSameAssetBitForBit) {
   EXPECT_EQ(restored->joints_rad.count("coffee_lid_hinge"), 1u);
 }
 
+// A coffee_d0 scene with the pod standing on the holder's rim, 2.8 cm off its centre (where a
+// nudge or a drop near the holder leaves it), settled.
+std::unique_ptr<sim::Env> JammedPodScene(uint64_t seed) {
+  auto env = sim::Env::Create(Task("coffee_d0"));
+  EXPECT_TRUE(env.ok());
+  EXPECT_TRUE((*env)->Reset(seed).ok());
+  sim::SceneLayout layout;
+  for (const auto& n : (*env)->ObjectNames()) layout.X_WO[n] = (*env)->ObjectPose_W(n);
+  const Eigen::Vector3d centre = sim::CoffeeHolderCenter_W(layout.X_WO.at("coffee_machine"));
+  layout.X_WO["coffee_pod"] = {centre + Eigen::Vector3d(-0.0195, 0.0201, 0.012), Eigen::Quaterniond::Identity()};
+  EXPECT_TRUE((*env)->ResetToLayout(seed, layout).ok());
+  for (int t = 0; t < 30; ++t) EXPECT_TRUE((*env)->Step({0, 0, 0, 0, 0, 0, -1}).ok());
+  return std::move(*env);
+}
+
+TEST(Extraction, APodJammedOnTheHolderIsAnchoredByTheMachine) {
+  const sim::TaskSpec spec = Task("coffee_d0");
+  auto env = JammedPodScene(2);
+  ASSERT_TRUE(env->OodPredicates().at("pod_jammed"));
+  const std::vector<std::string> group = reset::ErrorGroupBodies(spec, "coffee_pod", {"coffee_pod"}, *env);
+  EXPECT_EQ(group, (std::vector<std::string>{"coffee_machine", "coffee_pod"}));
+  // A pod lying on the table keeps the lead of its group of one.
+  EXPECT_EQ(reset::ErrorGroupBodies(spec, "coffee_pod", {"coffee_pod"}, *ToppledPodScene(3)),
+            (std::vector<std::string>{"coffee_pod"}));
+  // The pod skill's scenes ("task_range": the anchor where the task puts it) then keep the machine
+  // where coffee_d0 puts it and the pod on its rim: the scene is still a jammed pod once settled.
+  auto asset = sim::ExtractFailureAsset(*env, "coffee_pod", group);
+  ASSERT_TRUE(asset.ok()) << asset.status();
+  EXPECT_EQ(asset->anchor, "coffee_machine");
+  std::mt19937_64 rng(7);
+  auto layout = sim::SampleFailureLayout(spec, sim::BuildModel(spec).objects, *asset, rng);
+  ASSERT_TRUE(layout.ok()) << layout.status();
+  EXPECT_LT((layout->X_WO.at("coffee_machine").p - env->ObjectPose_W("coffee_machine").p).norm(), 1e-6);
+  ASSERT_TRUE(env->ResetToLayout(4, *layout).ok());
+  for (int t = 0; t < 30; ++t) ASSERT_TRUE(env->Step({0, 0, 0, 0, 0, 0, -1}).ok());
+  EXPECT_TRUE(env->OodPredicates().at("pod_jammed"));
+}
+
 TEST(Extraction, AHeldMemberIsRefused) {
   auto env = sim::Env::Create(Task("stack_d0"));
   ASSERT_TRUE(env.ok());

@@ -169,6 +169,20 @@ std::vector<std::string> ErrorGroupBodies(const sim::TaskSpec& spec, const std::
       if (env.InContact(group[i], b)) add(b);
     }
   }
+  // An anchor held off the table by a member it touches (a pod jammed on the machine's holder)
+  // gives the lead to that support: stage 4 then places the group where the support goes (for a
+  // "task_range" skill, the machine in its own range) and the anchor keeps its place on it.
+  if (!group.empty()) {
+    const Pose X_WA = env.ObjectPose_W(group[0]);
+    if (X_WA.p.z() > sim::kTableTop_m + env.RestHeight_m(group[0]) + 0.02) {
+      for (size_t i = 1; i < group.size(); ++i) {
+        if (env.InContact(group[0], group[i]) && env.ObjectPose_W(group[i]).p.z() < X_WA.p.z()) {
+          std::rotate(group.begin(), group.begin() + static_cast<long>(i), group.begin() + static_cast<long>(i) + 1);
+          break;
+        }
+      }
+    }
+  }
   return group;
 }
 

@@ -43,7 +43,9 @@ absl::Status WriteMinedFailures(const std::string& path, const std::vector<Mined
 // first (its anchor leads), then any analysis group member that is a body of the task's model,
 // then every object touching a member (transitively): a cube propped against the stack takes the
 // stack with it, a pod lying alone on the table stays alone. Names that are not bodies (e.g.
-// "coffee_machine_lid", the machine's hinged part) are covered by the configured group.
+// "coffee_machine_lid", the machine's hinged part) are covered by the configured group. When the
+// first member rests off the table on a member it touches (a pod jammed on the coffee machine's
+// holder), that support leads instead, so the group's placement follows the support.
 std::vector<std::string> ErrorGroupBodies(const sim::TaskSpec& spec, const std::string& skill,
                                           const std::vector<std::string>& analysis_group, const sim::Env& env);
 

@@ -38,6 +38,32 @@ with h5py.File(os.path.join(d, "rollouts.hdf5"), "r") as f:
 print("mined", len(lines), "failures")
 PY
 
+# With --fault every episode gets the fault at its step (the episode's own draw, as in `flare eval`),
+# and the summary and every mined failure name it.
+"$flare" mine --task stack_three_d0 --model "$out/model" --adapter base --n 2 --fault topple:3:cubeC \
+  --out "$out/mine_fault" 2> /dev/null > "$out/mine_fault.txt"
+/usr/bin/python3 - "$out/mine_fault" <<'PY'
+import json, os, sys, h5py
+d = sys.argv[1]
+summary = json.load(open(os.path.join(d, "summary.json")))
+assert summary["faults"] == [{"kind": "topple_object", "step": 3, "object": "cubeC", "magnitude": 0.1}], summary
+lines = [json.loads(l) for l in open(os.path.join(d, "analyses.jsonl")) if l.strip()]
+assert len(lines) == 2, lines  # a toy policy with cube C toppled at step 3 fails both
+for l in lines:
+    assert l["fault"]["faults"] == summary["faults"], l["fault"]
+# The topple shows in the recorded poses: the same seeds without the fault ($out/mine) agree with
+# these before step 3 (the fault comes just before its observation) and not after it.
+import numpy as np
+with h5py.File(os.path.join(d, "rollouts.hdf5"), "r") as f, \
+     h5py.File(os.path.join(os.path.dirname(d), "mine", "rollouts.hdf5"), "r") as g:
+    for name in ("demo_0", "demo_1"):
+        a = f["data"][name]["datagen_info"]["object_poses"]["cubeC"][:]
+        b = g["data"][name]["datagen_info"]["object_poses"]["cubeC"][:]
+        assert np.allclose(a[:3], b[:3]), name
+        assert np.abs(a[10, :3, :3] - b[10, :3, :3]).max() > 0.1, name
+print("mined with a fault:", len(lines), "failures")
+PY
+
 # With --episodes every failure is also an arbiter episode file with its frames, and the oracle's
 # analyses are a labels file that `flare arbiter-eval` scores (against itself: all right), and
 # that `flare label-sheet` turns into one PNG per episode for hand labels.
@@ -102,8 +128,12 @@ set +e
 "$flare" label-sheet --episodes "$out/nowhere" --out "$out/bad_sheets" 2> "$out/err8.txt"; rc8=$?
 "$flare" label-sheet --episode "$out/mine_ep/failures.jsonl" --out "$out/bad.png" 2> "$out/err9.txt"; rc9=$?
 "$flare" label-sheet --episodes "$out/mine_ep/episodes" --out "$out/bad_sheets" --every 0 2> "$out/err10.txt"; rc10=$?
+"$flare" mine --task stack_three_d0 --model "$out/model" --n 1 --fault wobble:3 --out "$out/bad" 2> "$out/err11.txt"; rc11=$?
+"$flare" mine --task stack_three_d0 --model "$out/model" --n 1 --fault drop:5000 --out "$out/bad" 2> "$out/err12.txt"; rc12=$?
 set -e
 test "$rc1" -eq 2 && grep -q -- "--n, --workers and --frames_every must be at least 1" "$out/err1.txt"
+test "$rc11" -eq 2 && grep -q "unknown kind 'wobble'" "$out/err11.txt"
+test "$rc12" -eq 2 && grep -q -- "--fault step 5000 is past the .*-step horizon of stack_three_d0" "$out/err12.txt"
 test "$rc2" -eq 1 && grep -q "adapter 'nope' is not loaded" "$out/err2.txt"
 test "$rc3" -ne 0 && grep -q "telepathy" "$out/err3.txt"
 test "$rc4" -ne 0 && grep -q -- "--reset_skill S and --assets DIR go together" "$out/err4.txt"
