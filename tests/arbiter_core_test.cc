@@ -146,6 +146,17 @@ TEST(PromptConfig, MissingSectionIsNamed) {
   EXPECT_THAT(c.status().message(), HasSubstr("\"analysis.blocking_rule\" is missing"));
 }
 
+TEST(PromptConfig, APredicatesRecoveryIsRetryOrReset) {
+  auto retry = ParsePromptConfig(MinimalConfig("/predicates/pod_toppled/recovery", "\"retry\""), "c.json");
+  ASSERT_TRUE(retry.ok()) << retry.status();
+  EXPECT_TRUE(retry->predicates.at("pod_toppled").task_recovers);
+  auto plain = ParsePromptConfig(MinimalConfig("", ""), "c.json");
+  EXPECT_FALSE(plain->predicates.at("pod_toppled").task_recovers);
+  auto bad = ParsePromptConfig(MinimalConfig("/predicates/pod_toppled/recovery", "\"pray\""), "c.json");
+  EXPECT_EQ(bad.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(bad.status().message(), HasSubstr("\"predicates.pod_toppled.recovery\" must be \"retry\" or \"reset\""));
+}
+
 TEST(PromptConfig, UnknownTopLevelField) {
   auto c = ParsePromptConfig(MinimalConfig("/prompt", "\"x\""), "c.json");
   EXPECT_THAT(c.status().message(), HasSubstr("\"prompt\" is not a known field"));

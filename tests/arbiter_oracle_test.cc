@@ -194,15 +194,23 @@ TEST_F(OracleTest, CoffeeScenes) {
 
 TEST_F(OracleTest, AResetIsDoneWhenItsOwnPredicatesNoLongerHold) {
   const OracleTask& oracle = Entry("coffee_d0").oracle;
-  // The lid is open again over a pod still jammed in the holder (the pod skill's predicate).
-  const std::map<std::string, bool> lid_opened = {{"lid_closed_on_unseated_pod", false}, {"pod_jammed", true}};
+  // The lid is open again while another skill's predicate holds (the pod knocked over by it).
+  const std::map<std::string, bool> lid_opened = {
+      {"lid_closed_on_unseated_pod", false}, {"pod_toppled", true}, {"pod_jammed", false}};
   const Verdict during_lid_reset = oracle.VerdictFromPredicates(lid_opened, 40, "coffee_machine_lid");
   EXPECT_TRUE(during_lid_reset.scene_valid);
   EXPECT_EQ(during_lid_reset.reset_skill, "");
-  EXPECT_THAT(during_lid_reset.rationale, HasSubstr("the coffee_machine_lid reset is done (pod_jammed still holds"));
+  EXPECT_THAT(during_lid_reset.rationale, HasSubstr("the coffee_machine_lid reset is done (pod_toppled still holds"));
   // Outside a reset the same scene calls for the pod reset, and during the pod's own reset it is not done.
   EXPECT_EQ(oracle.VerdictFromPredicates(lid_opened, 40).reset_skill, "coffee_pod");
   EXPECT_FALSE(oracle.VerdictFromPredicates(lid_opened, 40, "coffee_pod").scene_valid);
+  // Open over a pod still jammed in the holder, a break the task recovers from ("recovery":
+  // "retry" in configs/prompts/coffee.json): the lid reset is done and the task goes on.
+  const std::map<std::string, bool> lid_opened_on_jam = {
+      {"lid_closed_on_unseated_pod", false}, {"pod_toppled", false}, {"pod_jammed", true}};
+  const Verdict jam = oracle.VerdictFromPredicates(lid_opened_on_jam, 40, "coffee_machine_lid");
+  EXPECT_TRUE(jam.scene_valid) << jam.rationale;
+  EXPECT_TRUE(oracle.VerdictFromPredicates(lid_opened_on_jam, 40).scene_valid);
   // While the lid's own predicate holds, its reset goes on.
   const std::map<std::string, bool> lid_still_shut = {{"lid_closed_on_unseated_pod", true}, {"pod_jammed", true}};
   EXPECT_EQ(oracle.VerdictFromPredicates(lid_still_shut, 40, "coffee_machine_lid").reset_skill, "coffee_machine_lid");
@@ -434,6 +442,42 @@ TEST_F(OracleTest, AnalysisOfAnUncoveredBreakIsUndecided) {
   ASSERT_TRUE(a.ok());
   EXPECT_EQ(a->recovery_strategy, RecoveryStrategy::kUndecided);
   EXPECT_THAT(a->undecided_reason, HasSubstr("pod_off_table"));
+}
+
+// coffee_d0 with pod_jammed marked as a break the task's policy recovers from ("recovery":
+// "retry", as the shipped config has it), the pod skill listing only pod_toppled or both.
+absl::StatusOr<OracleTask> JammedIsRetry(const TaskCatalog::Entry& entry, bool pod_skill_lists_it) {
+  sim::TaskSpec spec = entry.spec;
+  for (auto& skill : spec.reset_skills) {
+    if (skill.object != "coffee_pod") continue;
+    skill.ood_predicates = {"pod_toppled"};
+    if (pod_skill_lists_it) skill.ood_predicates.push_back("pod_jammed");
+  }
+  PromptConfig config = entry.prompts;
+  config.predicates.at("pod_jammed").task_recovers = true;
+  return OracleTask::Create(spec, config);
+}
+
+TEST_F(OracleTest, ABreakTheTaskRecoversFromLetsTheTaskGoOn) {
+  auto oracle = JammedIsRetry(Entry("coffee_d0"), false);
+  ASSERT_TRUE(oracle.ok()) << oracle.status();
+  const std::map<std::string, bool> jammed = {{"pod_jammed", true}, {"pod_toppled", false}};
+  const Verdict v = oracle->VerdictFromPredicates(jammed, 40, "", {}, std::nullopt);
+  EXPECT_TRUE(v.scene_valid) << v.rationale;
+  EXPECT_FALSE(v.unrecoverable);
+  auto a = oracle->Analyze({Snapshot(0, {{"pod_jammed", false}}), Snapshot(1, jammed)});
+  ASSERT_TRUE(a.ok()) << a.status();
+  EXPECT_EQ(a->recovery_strategy, RecoveryStrategy::kRetry);
+  // Another break still calls its skill.
+  EXPECT_EQ(oracle->VerdictFromPredicates({{"pod_jammed", true}, {"pod_toppled", true}}, 40, "", {}, std::nullopt)
+                .reset_skill,
+            "coffee_pod");
+}
+
+TEST_F(OracleTest, ASkillMayNotListABreakTheTaskRecoversFrom) {
+  auto oracle = JammedIsRetry(Entry("coffee_d0"), true);
+  EXPECT_EQ(oracle.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(oracle.status().message(), HasSubstr("\"pod_jammed\" of coffee_d0 has \"recovery\": \"retry\" and is listed by the coffee_pod reset skill"));
 }
 
 TEST_F(OracleTest, OracleAnalystNeedsAKnownTask) {

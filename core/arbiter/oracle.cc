@@ -48,6 +48,11 @@ absl::StatusOr<OracleTask> OracleTask::Create(const sim::TaskSpec& spec, const P
           return absl::InvalidArgumentError(absl::StrCat(config.source_path, ": predicate \"", p, "\" of ", spec.id,
                                                          " has no entry under \"predicates\""));
         }
+        if (it->second.task_recovers) {
+          return absl::InvalidArgumentError(absl::StrCat(config.source_path, ": predicate \"", p, "\" of ", spec.id,
+                                                         " has \"recovery\": \"retry\" and is listed by the ",
+                                                         object, " reset skill"));
+        }
         const auto& group = it->second.error_group;
         if (std::find(group.begin(), group.end(), object) == group.end()) {
           return absl::InvalidArgumentError(absl::StrCat(config.source_path, ": predicates.", p,
@@ -90,9 +95,10 @@ OracleTask::Decision OracleTask::Decide(const std::map<std::string, bool>& predi
     }
   }
   if (!d.scene_valid) return d;
-  // A broken scene that no skill covers.
+  // A broken scene that no skill covers (a break the task's policy recovers from is no break here).
   for (const auto& [name, value] : predicates) {
-    if (value) {
+    auto f = facts_.find(name);
+    if (value && (f == facts_.end() || !f->second.task_recovers)) {
       d.out_of_scope = true;
       d.true_predicates.push_back(name);
     }

@@ -183,6 +183,12 @@ absl::StatusOr<PromptConfig> ParsePromptConfig(const std::string& json_text, con
         }
       }
       facts.error_group = *group;
+      if (p.contains("recovery")) {
+        if (!p["recovery"].is_string() || (p["recovery"] != "retry" && p["recovery"] != "reset")) {
+          return FieldError(source, path + "recovery", "must be \"retry\" or \"reset\"");
+        }
+        facts.task_recovers = p["recovery"] == "retry";
+      }
       c.predicates[name] = facts;
     }
   }

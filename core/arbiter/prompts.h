@@ -22,6 +22,10 @@ namespace flare::arbiter {
 struct PredicateFacts {
   std::string reason;                    // short failure_reason, e.g. "pod toppled"
   std::vector<std::string> error_group;  // objects whose relative poses make up the error
+  // "recovery": "retry" — a break the task's own policy recovers from more often than any reset
+  // skill does: the oracle lets the task go on (no skill may list it). Default "reset": a skill
+  // that lists the predicate is called, and a predicate no skill lists is out of scope.
+  bool task_recovers = false;
 };
 
 struct PromptConfig {
