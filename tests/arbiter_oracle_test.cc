@@ -166,6 +166,17 @@ TEST_F(OracleTest, CoffeeScenes) {
     EXPECT_EQ(oracle.AnalyzeStates(*env, 9, {0}, {{1.0, 2.0}}).status().code(), absl::StatusCode::kInvalidArgument);
   }
   {
+    SCOPED_TRACE("a pod standing far from where the task picks it calls for the pod reset");
+    auto* env = MakeEnv("coffee_d0");
+    Pose X = env->ObjectPose_W("coffee_pod");
+    X.p = Eigen::Vector3d(-0.03, 0.06, X.p.z());  // between its range and the machine, upright
+    SetObjectPose(*env, "coffee_pod", X);
+    const Verdict v = oracle.VerdictFromEnv(*env);
+    EXPECT_FALSE(v.scene_valid);
+    EXPECT_EQ(v.reset_skill, "coffee_pod");
+    EXPECT_THAT(v.rationale, HasSubstr("pod_out_of_range"));
+  }
+  {
     SCOPED_TRACE("a pod off the table is out of scope");
     auto* env = MakeEnv("coffee_d0");
     Pose X = env->ObjectPose_W("coffee_pod");

@@ -12,6 +12,7 @@
 #include "core/sim/expert.h"
 #include "core/sim/model_builder.h"
 #include "core/sim/stall_kick.h"
+#include "core/sim/task_logic.h"
 #include "core/sim/still.h"
 
 namespace flare::sim {
@@ -368,6 +369,21 @@ TEST(EnvTest, ToppleFaultRaisesThePodPredicate) {
   ASSERT_TRUE(env->InjectFault({FaultKind::kToppleObject, "coffee_pod", 0.0, 3}).ok());
   for (int t = 0; t < 10; ++t) ASSERT_TRUE(env->Step(kHold).ok());
   EXPECT_TRUE(env->OodPredicates().at("pod_toppled"));
+}
+
+// The task's own placement range is where pod_out_of_range is measured from: every episode starts
+// with the pod inside it; displaced 15 cm away, standing, the predicate holds once it rests.
+TEST(EnvTest, APodDisplacedFarFromItsRangeIsOutOfRange) {
+  auto env = MakeEnv("coffee_d0");
+  for (uint64_t seed = 0; seed < 5; ++seed) {
+    ASSERT_TRUE(env->Reset(seed).ok());
+    EXPECT_FALSE(env->OodPredicates().at("pod_out_of_range")) << "seed " << seed;
+  }
+  ASSERT_TRUE(env->InjectFault({FaultKind::kDisplaceObject, "coffee_pod", 0.15, 1}).ok());
+  for (int t = 0; t < 20; ++t) ASSERT_TRUE(env->Step(kHold).ok());
+  const Eigen::Vector3d p = env->ObjectPose_W("coffee_pod").p;
+  EXPECT_FALSE(InTaskRange(env->spec().placement[1], p)) << p.transpose();
+  EXPECT_TRUE(env->OodPredicates().at("pod_out_of_range")) << p.transpose();
 }
 
 TEST(EnvTest, DisplaceFaultMovesTheObjectByTheMagnitude) {

@@ -309,6 +309,36 @@ TEST(Placement, ATaskRangeSkillKeepsItsAnchorWhereTheTaskPutsIt) {
   }
 }
 
+// A pod asset standing upright (a pod dropped mid-carry), of coffee_d0's "task_range" pod skill.
+constexpr char kStandingPodAsset[] = R"({"flare_failure_asset": 1, "task_id": "coffee_d0", "skill": "coffee_pod",
+  "anchor": "coffee_pod",
+  "objects": [{"name": "coffee_pod", "p_GO_m": [0, 0, 0.0231], "q_GO_wxyz": [1, 0, 0, 0]}]})";
+
+TEST(Placement, AStandingPodIsPlacedOutsideTheTasksRangeNearIt) {
+  const sim::TaskSpec spec = Task("coffee_d0");
+  const auto objects = sim::BuildModel(spec).objects;
+  auto standing = sim::ParseFailureAsset(kStandingPodAsset, "standing");
+  ASSERT_TRUE(standing.ok()) << standing.status();
+  const sim::PlacementRange& range = spec.placement[1];
+  ASSERT_EQ(range.object, "coffee_pod");
+  for (uint64_t seed = 0; seed < 30; ++seed) {
+    std::mt19937_64 rng(seed);
+    auto layout = sim::SampleFailureLayout(spec, objects, *standing, rng);
+    ASSERT_TRUE(layout.ok()) << layout.status();
+    const Eigen::Vector3d p = layout->X_WO.at("coffee_pod").p;
+    EXPECT_FALSE(sim::InTaskRange(range, p)) << seed;
+    EXPECT_TRUE(sim::InTaskRange(range, p, sim::kMisplacedReach_m)) << seed;
+    EXPECT_TRUE(sim::GroupPlacementValid(objects, *standing, *layout)) << seed;
+  }
+  // A lying pod of the same skill stays inside the range, as before.
+  auto lying = sim::ParseFailureAsset(kPodAsset, "pod");
+  ASSERT_TRUE(lying.ok());
+  std::mt19937_64 rng(3);
+  auto layout = sim::SampleFailureLayout(spec, objects, *lying, rng);
+  ASSERT_TRUE(layout.ok()) << layout.status();
+  EXPECT_TRUE(sim::InTaskRange(range, layout->X_WO.at("coffee_pod").p, 0.0));
+}
+
 TEST(Placement, IsDeterministicPerSeed) {
   const sim::TaskSpec spec = CoffeeWithRandomGroupPlacement();
   const auto objects = sim::BuildModel(spec).objects;
@@ -553,6 +583,39 @@ TEST(ResetExpert, ATaskRangePodIsSetDownInTheTasksRange) {
     EXPECT_LT(p.y(), range.y_max_m + 0.03) << "seed " << seed;
   }
   EXPECT_GE(successes, 2);
+}
+
+// A pod standing out of the task's range skips the stand-up stage: picked from the top, set down
+// in the range, the hand home; the skill's success needs the range (Env::ResetSkillSuccess).
+TEST(ResetExpert, APodStandingOutOfRangeIsCarriedBackWithoutStandingItUp) {
+  const sim::TaskSpec spec = Task("coffee_d0");
+  auto standing = sim::ParseFailureAsset(kStandingPodAsset, "standing");
+  ASSERT_TRUE(standing.ok());
+  auto reset_spec = sim::MakeResetTaskSpec(spec, "coffee_pod", {*standing});
+  ASSERT_TRUE(reset_spec.ok()) << reset_spec.status();
+  auto env = sim::Env::Create(*reset_spec);
+  ASSERT_TRUE(env.ok()) << env.status();
+  int successes = 0;
+  for (uint64_t seed = 0; seed < 4; ++seed) {
+    ASSERT_TRUE((*env)->Reset(seed).ok());
+    EXPECT_TRUE((*env)->OodPredicates().at("pod_out_of_range")) << "seed " << seed;
+    EXPECT_FALSE((*env)->Success()) << "seed " << seed;
+    auto expert = sim::ScriptedExpert::Create(*reset_spec, seed);
+    ASSERT_TRUE(expert.ok()) << expert.status();
+    bool turned = false;
+    int steps = 0;
+    while (!(*expert)->Finished() && !(*env)->Success() && steps < reset_spec->horizon_steps) {
+      turned = turned || (*expert)->PhaseName() == "turn_coffee_pod";
+      ASSERT_TRUE((*env)->Step((*expert)->Act(**env)).ok());
+      ++steps;
+    }
+    EXPECT_FALSE(turned) << "seed " << seed;
+    if ((*env)->Success()) {
+      ++successes;
+      EXPECT_FALSE((*env)->OodPredicates().at("pod_out_of_range")) << "seed " << seed;
+    }
+  }
+  EXPECT_GE(successes, 3);
 }
 
 TEST(MinedFailures, MalformedLineNamesLineAndField) {

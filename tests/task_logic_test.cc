@@ -121,6 +121,49 @@ TEST(TaskLogicTest, APodLyingOffTheTableIsOffTheTableNotToppled) {
   EXPECT_FALSE(p.at("pod_toppled"));
 }
 
+// coffee_d0's range for the pod (configs/tasks/coffee_d0.json).
+std::vector<PlacementRange> PodRange() {
+  PlacementRange r;
+  r.object = "coffee_pod";
+  r.x_min_m = -0.13, r.x_max_m = -0.07, r.y_min_m = 0.17, r.y_max_m = 0.23;
+  return {r};
+}
+
+TEST(TaskLogicTest, APodStandingAwayFromTheTasksRangeIsOutOfRange) {
+  FakeScene s = CoffeeScene(0, 0, 2.0);
+  s.Put("coffee_pod", -0.03, 0.06, kTableTop_m + kCoffeePodHalfHeight_m);  // where a drop mid-carry leaves it
+  EXPECT_TRUE(TaskOodPredicates(TaskKind::kCoffee, s, PodRange()).at("pod_out_of_range"));
+  EXPECT_FALSE(TaskOodPredicates(TaskKind::kCoffee, s, PodRange()).at("pod_toppled"));
+  s.moving.insert("coffee_pod");  // still sliding after the drop
+  EXPECT_FALSE(TaskOodPredicates(TaskKind::kCoffee, s, PodRange()).at("pod_out_of_range"));
+}
+
+TEST(TaskLogicTest, APodStandingWithinTheMarginOfTheRangeIsInRange) {
+  FakeScene s = CoffeeScene(0, 0, 2.0);
+  s.Put("coffee_pod", -0.07 + kTaskRangeMargin_m - 0.002, 0.20, kTableTop_m + kCoffeePodHalfHeight_m);
+  EXPECT_FALSE(TaskOodPredicates(TaskKind::kCoffee, s, PodRange()).at("pod_out_of_range"));
+  s.Put("coffee_pod", -0.07 + kTaskRangeMargin_m + 0.002, 0.20, kTableTop_m + kCoffeePodHalfHeight_m);
+  EXPECT_TRUE(TaskOodPredicates(TaskKind::kCoffee, s, PodRange()).at("pod_out_of_range"));
+}
+
+TEST(TaskLogicTest, APodHeldLyingOrOffTheTableTopIsNotOutOfRange) {
+  FakeScene s = CoffeeScene(0, 0, 2.0);
+  s.Put("coffee_pod", -0.03, 0.06, kTableTop_m + kCoffeePodHalfHeight_m);
+  s.grasped.insert("coffee_pod");
+  EXPECT_FALSE(TaskOodPredicates(TaskKind::kCoffee, s, PodRange()).at("pod_out_of_range")) << "held";
+  s.grasped.clear();
+  s.Put("coffee_pod", -0.03, 0.06, kTableTop_m + 0.0243, Tilt(M_PI / 2));
+  EXPECT_FALSE(TaskOodPredicates(TaskKind::kCoffee, s, PodRange()).at("pod_out_of_range")) << "lying: toppled";
+  s.Put("coffee_pod", 0.05, -0.01, kTableTop_m + 0.175);  // standing on the machine's top
+  EXPECT_FALSE(TaskOodPredicates(TaskKind::kCoffee, s, PodRange()).at("pod_out_of_range")) << "not on the table top";
+}
+
+TEST(TaskLogicTest, WithoutTheTasksPlacementThereIsNoOutOfRangePredicate) {
+  FakeScene s = CoffeeScene(0, 0, 2.0);
+  s.Put("coffee_pod", -0.03, 0.06, kTableTop_m + kCoffeePodHalfHeight_m);
+  EXPECT_EQ(TaskOodPredicates(TaskKind::kCoffee, s).count("pod_out_of_range"), 0u);
+}
+
 TEST(TaskLogicTest, ThreadingSuccessAndTripodPredicates) {
   FakeScene s;
   s.Put("tripod", 0, -0.15, kTableTop_m, QuatFromYaw(M_PI / 2));

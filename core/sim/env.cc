@@ -391,6 +391,22 @@ absl::StatusOr<std::unique_ptr<Env>> Env::Create(const TaskSpec& spec, const Env
   return env;
 }
 
+namespace {
+// A reset skill's object is restored (its condition, without the hand's return): the object's own
+// condition (task_logic's ResetSkillSuccess) and, for a skill whose scenes keep its own object in
+// the task's range, that object back within kTaskRangeMargin_m of the range: the task's policy
+// learned to pick it only there. (The lid's anchor is the machine, which stays.)
+bool ResetObjectRestored(const TaskSpec& spec, const SceneQuery& scene) {
+  const ResetSkill* skill = FindResetSkill(spec, spec.reset_skill);
+  if (skill != nullptr && skill->group_placement == "task_range" && skill->error_group[0] == skill->object) {
+    for (const PlacementRange& r : spec.placement) {
+      if (r.object == skill->error_group[0] && !InTaskRange(r, scene.ObjectPose_W(r.object).p)) return false;
+    }
+  }
+  return flare::sim::ResetSkillSuccess(spec.kind, spec.reset_skill, scene);
+}
+}  // namespace
+
 absl::Status Env::Reset(uint64_t seed) {
   Impl& s = *impl_;
   if (!s.spec.reset_skill.empty()) {
@@ -407,7 +423,7 @@ absl::Status Env::Reset(uint64_t seed) {
       for (const auto& p : skill ? skill->ood_predicates : std::vector<std::string>{})
         failing = failing || (preds.count(p) && preds.at(p));
       // The object's condition alone: a restored object is no failure wherever the hand is.
-      return failing && !flare::sim::ResetSkillSuccess(s.spec.kind, s.spec.reset_skill, s);
+      return failing && !ResetObjectRestored(s.spec, s);
     };
     for (int draw = 0; draw < 20; ++draw) {
       const FailureAsset& asset = s.spec.failure_assets[rng() % s.spec.failure_assets.size()];
@@ -795,17 +811,7 @@ bool Env::ResetSkillSuccess() const {
   if (skill != nullptr && skill->hand_home_tol_m > 0 && !HandAtHome(EefPose_W(), HomeEefPose_W(), skill->hand_home_tol_m)) {
     return false;
   }
-  // A skill whose scenes keep its own object in the task's range puts it back there (within 2 cm):
-  // the task's policy learned to pick it only there. (The lid's anchor is the machine, which stays.)
-  if (skill != nullptr && skill->group_placement == "task_range" && skill->error_group[0] == skill->object) {
-    for (const PlacementRange& r : impl_->spec.placement) {
-      if (r.object != skill->error_group[0]) continue;
-      const Eigen::Vector3d p = ObjectPose_W(r.object).p;
-      if (p.x() < r.x_min_m - 0.02 || p.x() > r.x_max_m + 0.02 || p.y() < r.y_min_m - 0.02 || p.y() > r.y_max_m + 0.02)
-        return false;
-    }
-  }
-  return flare::sim::ResetSkillSuccess(impl_->spec.kind, impl_->spec.reset_skill, *impl_);
+  return ResetObjectRestored(impl_->spec, *impl_);
 }
 std::map<std::string, int> Env::SubtaskSignals() const {
   if (!impl_->spec.reset_skill.empty()) return ResetSkillSubtaskSignals(impl_->spec, *impl_);
@@ -819,7 +825,9 @@ double Env::RestHeight_m(const std::string& object) const {
   const ObjectInfo* info = impl_->Info(object);
   return info ? info->rest_height_m : 0.0;
 }
-std::map<std::string, bool> Env::OodPredicates() const { return TaskOodPredicates(impl_->spec.kind, *impl_); }
+std::map<std::string, bool> Env::OodPredicates() const {
+  return TaskOodPredicates(impl_->spec.kind, *impl_, impl_->spec.placement);
+}
 Pose Env::EefPose_W() const { return impl_->osc->SitePose_W(impl_->d.get()); }
 Pose Env::HomeEefPose_W() const { return *RobotHomeEefPose_W(); }
 

@@ -27,6 +27,10 @@ class PhaseExpert : public ScriptedExpert {
     while (index_ < phases_.size()) {
       Phase& ph = phases_[index_];
       if (!entered_) {
+        if (ph.skip && ph.skip(env)) {
+          ++index_;
+          continue;
+        }
         if (ph.on_enter) ph.on_enter(env);
         if (index_ > 0 && phases_[index_ - 1].gripper != ph.gripper) integral_m_.setZero();
         entered_ = true;

@@ -36,6 +36,9 @@ struct Phase {
   // state the next phase starts from that the scene shows (an object come to rest, say), so a
   // policy learning from the demos sees why the expert moved on.
   std::function<bool(const Env&)> done;
+  // When set and true as the phase is entered, the phase is passed over: a stage of the plan the
+  // scene does not need (a pod already standing needs no standing up).
+  std::function<bool(const Env&)> skip;
 };
 
 // Adds a check that what the plan just did holds (for example the pod sits in its holder); if it

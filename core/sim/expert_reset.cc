@@ -28,6 +28,7 @@ struct Memo {
   Eigen::Vector3d up_O = Eigen::Vector3d::UnitZ();  // object axis that must end up vertical
   Eigen::Vector3d spot_W = Eigen::Vector3d::Zero();  // where the object goes (x, y)
   Pose hold_W;                                    // a pose held while the gripper acts
+  bool standing_at_start = false;                 // a two-stage skill skips its first stage
 };
 
 // What differs between the reorient-and-set-down skills.
@@ -151,6 +152,10 @@ std::vector<Phase> ReorientPlan(const ReorientSkill& sk, const Style& st) {
                   [=](const Env& env) {
                     memo->hold_W = env.EefPose_W();
                     memo->hold_W.p.z() = std::max(memo->hold_W.p.z(), kTableTop_m + 0.28);
+                    const Pose X_WO = env.ObjectPose_W(obj);
+                    memo->standing_at_start = sk.spot_range.has_value() &&
+                                              AxisTiltFromVertical_rad(X_WO) < 20 * kDeg &&
+                                              X_WO.p.z() - kTableTop_m - sk.upright_rest_z_m < 0.01;
                   }});
   // Approach along the grasp's own axis (the hand's -z), then descend onto the grasp.
   auto offset_along_hand = [](const Pose& X, double d) { return At(X.p - d * (X.q * Eigen::Vector3d::UnitZ()), X.q); };
@@ -222,6 +227,9 @@ std::vector<Phase> ReorientPlan(const ReorientSkill& sk, const Style& st) {
     // Only a standing object goes on to the second stage; one that fell back is picked again.
     plan.back().verify = [=](const Env& env) { return AxisTiltFromVertical_rad(env.ObjectPose_W(obj)) < 20 * kDeg; };
     plan.back().retry_from = approach;
+    // An object already standing on the table at the start (a pod that landed upright out of the
+    // task's range) needs no standing up: the plan goes straight to the second stage.
+    for (size_t i = approach; i < plan.size(); ++i) plan[i].skip = [=](const Env&) { return memo->standing_at_start; };
     // Second stage: up a little, pointing down; pick the standing object from the top; carry it
     // into the range; set it down, let go, and go home, the fingers wide open as at home.
     plan.push_back({"clear_" + obj,

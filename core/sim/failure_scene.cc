@@ -55,9 +55,24 @@ absl::StatusOr<SceneLayout> SampleFailureLayout(const TaskSpec& spec, const std:
   // A skill with "task_range" placement (the coffee machine's lid, the coffee pod) is re-placed
   // within the task's own range for its anchor.
   const ResetSkill* skill = FindResetSkill(spec, asset.skill);
+  const PlacementRange* misplaced_from = nullptr;  // set: the anchor goes outside this range
   if (skill != nullptr && skill->group_placement == "task_range") {
+    bool upright_own_object = false;
+    for (const auto& m : asset.objects) {
+      if (m.name == asset.anchor && asset.anchor == skill->object) {
+        upright_own_object = AxisTiltFromVertical_rad(m.X_GO) < 15 * M_PI / 180;
+      }
+    }
     for (const auto& pr : spec.placement) {
       if (pr.object != asset.anchor) continue;
+      if (upright_own_object) {
+        misplaced_from = &pr;
+        x_range[0] = std::max(x_range[0], pr.x_min_m - kMisplacedReach_m);
+        x_range[1] = std::min(x_range[1], pr.x_max_m + kMisplacedReach_m);
+        y_range[0] = std::max(y_range[0], pr.y_min_m - kMisplacedReach_m);
+        y_range[1] = std::min(y_range[1], pr.y_max_m + kMisplacedReach_m);
+        continue;
+      }
       x_range[0] = pr.x_min_m, x_range[1] = pr.x_max_m;
       y_range[0] = pr.y_min_m, y_range[1] = pr.y_max_m;
       yaw_range[0] = pr.yaw_min_rad, yaw_range[1] = pr.yaw_max_rad;
@@ -71,6 +86,10 @@ absl::StatusOr<SceneLayout> SampleFailureLayout(const TaskSpec& spec, const std:
     Pose X_WG;
     X_WG.p = Eigen::Vector3d(ux(rng), uy(rng), kTableTop_m);
     X_WG.q = QuatFromYaw(uyaw(rng));
+    if (misplaced_from != nullptr && InTaskRange(*misplaced_from, X_WG.p)) {
+      obstacle = "the task's range (a standing object is re-placed outside it)";
+      continue;
+    }
     for (const auto& m : asset.objects) layout.X_WO[m.name] = Compose(X_WG, m.X_GO);
     layout.joints_rad = asset.joints_rad;
     if (!GroupPlacementValid(objects, asset, layout)) continue;

@@ -24,9 +24,16 @@ namespace flare::sim {
 inline constexpr double kGroupX_m[2] = {-0.25, 0.18};
 inline constexpr double kGroupY_m[2] = {-0.30, 0.30};
 inline constexpr int kGroupTries = 500;
+// A "task_range" skill's own object found standing upright (a pod dropped mid-carry) is a failure
+// by where it stands, not how: its scenes put it outside the task's range (beyond
+// kTaskRangeMargin_m, task_logic.h) and at most this far outside it along x and y, where slips and
+// drops leave it.
+inline constexpr double kMisplacedReach_m = 0.20;
 inline constexpr int kObjectTries = 200;
 
-// Stage 4: a failure scene for `asset`. FAILED_PRECONDITION when no valid placement was found
+// Stage 4: a failure scene for `asset` (a "task_range" skill's group within the task's range for
+// its anchor; its own object standing upright outside it, see kMisplacedReach_m).
+// FAILED_PRECONDITION when no valid placement was found
 // in kGroupTries group draws (the message names the asset's skill and the obstacle);
 // INVALID_ARGUMENT when a member is not one of `objects`.
 absl::StatusOr<SceneLayout> SampleFailureLayout(const TaskSpec& spec, const std::vector<ObjectInfo>& objects,

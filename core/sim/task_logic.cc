@@ -178,7 +178,13 @@ std::map<std::string, int> TaskSubtaskSignals(TaskKind kind, const SceneQuery& s
   return {};
 }
 
-std::map<std::string, bool> TaskOodPredicates(TaskKind kind, const SceneQuery& s) {
+bool InTaskRange(const PlacementRange& r, const Eigen::Vector3d& p, double margin_m) {
+  return p.x() >= r.x_min_m - margin_m && p.x() <= r.x_max_m + margin_m && p.y() >= r.y_min_m - margin_m &&
+         p.y() <= r.y_max_m + margin_m;
+}
+
+std::map<std::string, bool> TaskOodPredicates(TaskKind kind, const SceneQuery& s,
+                                              const std::vector<PlacementRange>& placement) {
   std::map<std::string, bool> out;
   switch (kind) {
     case TaskKind::kStack: break;
@@ -207,6 +213,12 @@ std::map<std::string, bool> TaskOodPredicates(TaskKind kind, const SceneQuery& s
       out["pod_jammed"] = !held && near_holder && !seated && pod_at_rest;
       out["pod_off_table"] = !held && !near_holder && !OnTable(pod);
       out["lid_closed_on_unseated_pod"] = s.LidAngle_rad() < 60 * kDeg && !seated && pod_at_rest;
+      for (const PlacementRange& r : placement) {
+        if (r.object != "coffee_pod") continue;
+        // Standing on the table top itself (not on the machine's base or against it), upright.
+        const bool standing = AxisTiltFromVertical_rad(pod) < 15 * kDeg && RestsOnTable(pod, kCoffeePodHalfHeight_m);
+        out["pod_out_of_range"] = !held && standing && pod_at_rest && !InTaskRange(r, pod.p);
+      }
       break;
     }
     case TaskKind::kThreading: {

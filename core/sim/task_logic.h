@@ -4,6 +4,7 @@
 
 #include <map>
 #include <string>
+#include <vector>
 
 #include "core/common/pose.h"
 #include "core/sim/task_spec.h"
@@ -61,8 +62,18 @@ std::map<std::string, int> ResetSkillSubtaskSignals(const TaskSpec& spec, const 
 std::map<std::string, int> TaskSubtaskSignals(TaskKind kind, const SceneQuery& scene);
 // The failure states a reset skill answers. Each one about a free object (tilted, toppled, jammed,
 // knocked over, misplaced, a lid shut on an unseated pod) holds only once that object rests
-// (SceneQuery::AtRest): a transient on the way to a good state is no failure.
-std::map<std::string, bool> TaskOodPredicates(TaskKind kind, const SceneQuery& scene);
+// (SceneQuery::AtRest): a transient on the way to a good state is no failure. `placement` (the
+// task's placement ranges, TaskSpec::placement) adds the predicates about where the task puts an
+// object: "pod_out_of_range" (coffee), the pod standing upright on the table top, not held, at
+// rest, farther than kTaskRangeMargin_m outside the task's range for it, where the task's policy
+// never learned to pick it (a pod dropped mid-carry mostly lands so).
+std::map<std::string, bool> TaskOodPredicates(TaskKind kind, const SceneQuery& scene,
+                                              const std::vector<PlacementRange>& placement = {});
+// How far outside the task's placement range an object may stand and still count as in it: a
+// "task_range" reset skill is done within it (Env::ResetSkillSuccess), and pod_out_of_range holds
+// beyond it.
+inline constexpr double kTaskRangeMargin_m = 0.02;
+bool InTaskRange(const PlacementRange& range, const Eigen::Vector3d& p_W, double margin_m = kTaskRangeMargin_m);
 
 // Coffee helpers, shared with the expert: is the pod seated in the holder?
 bool CoffeePodSeated(const SceneQuery& scene);
