@@ -23,15 +23,20 @@
 # three reset skills' data first (one job per core), then a backbone trained from scratch on the
 # three tasks' expert demos plus the 300 pod demos (session 25's probe recipe: the session-16 flags
 # at 20000 steps, seed 1, two threads, about 80 min), then as WITH_POD=1 with that backbone as INIT
-# (the fine-tune on two threads, 19 min; the nine adapters two at a time, 38 min).
-# It takes no INIT_DIR. Smoke run (2 min): `POD_BACKBONE=1 BACKBONE_STEPS=20 FT_STEPS=20
-# ADAPTER_STEPS=20 RESET_DIR=/tmp/rs RESET_AUG_N=3 POD_DEMOS=3 scripts/make_shipped_set.sh /tmp/ss`.
+# (the fine-tune on two threads, 19 min; the nine adapters two at a time, 38 min). Since session 29
+# the pod adapter comes after coffee_d0's and also learns from pods dropped mid-carry: 200 episodes
+# of coffee_d0's adapter under `--fault drop:90` are mined, their pods standing out of the task's
+# range cut into assets, and 2 x 150 expert demos made on them (about 5 min), the pod adapter on
+# the 600 demos then taking about 20 min.
+# It takes no INIT_DIR. Smoke run (3 min): `POD_BACKBONE=1 BACKBONE_STEPS=20 FT_STEPS=20
+# ADAPTER_STEPS=20 RESET_DIR=/tmp/rs RESET_AUG_N=3 POD_DEMOS=3 MINE_N=10 scripts/make_shipped_set.sh /tmp/ss`.
 #
 # The data files must exist (scripts/make_data_files.sh makes them, 24 min); the reset
 # skills' data are made here if missing. FLARE (default build/bin/flare) picks the binary; FT_STEPS
 # and ADAPTER_STEPS (default 10000 and 6000), RESET_DIR (default out/s20: cubeC/, lid/, pod/),
 # RESET_AUG_N (the augmented demos per skill, default 500 for cube C and 200 for the lid),
-# POD_DEMOS (the expert pod demos per seed, default 150) and BACKBONE_STEPS (default 50000, or
+# POD_DEMOS (the expert pod demos per seed, default 150), MINE_N (the episodes mined under the drop,
+# default 200) and BACKBONE_STEPS (default 50000, or
 # 20000 with POD_BACKBONE=1)
 # shorten a smoke run.
 set -euo pipefail
@@ -99,6 +104,21 @@ pod_data() {  # the two-stage pod reset (stand it up, then set it into the task'
     --out "$P/pod2s_a.hdf5" --overwrite
   "$F" reset-demos --task coffee_d0 --skill coffee_pod --assets "$P/assets" --n "${POD_DEMOS:-150}" --seed 5007 \
     --out "$P/pod2s_b.hdf5" --overwrite
+}
+astray_data() {  # pods standing out of the task's range (session 29): mined under a drop mid-carry
+  # with the set's own coffee_d0 adapter (stages 1-3), then expert demos on two seeds, as the pod's
+  [ -e "$P/astray_b.hdf5" ] && return 0
+  echo "== $(date +%T) coffee_pod reset data: pods dropped mid-carry"
+  "$F" mine --task coffee_d0 --model "$OUT" --n "${MINE_N:-200}" --workers 1 --fault drop:90 --out "$P/mine_drop90"
+  "$F" reset-assets --task coffee_d0 --from "$P/mine_drop90" --out "$P/astray" --skill coffee_pod
+  if [ -z "$(ls -A "$P/astray/assets" 2>/dev/null)" ]; then  # a smoke run's untrained adapter drops nothing
+    echo "make_shipped_set: no pod was mined out of the task's range; the pod adapter learns without them"
+    return 0
+  fi
+  "$F" reset-demos --task coffee_d0 --skill coffee_pod --assets "$P/astray/assets" --n "${POD_DEMOS:-150}" --seed 7 \
+    --out "$P/astray_a.hdf5" --overwrite
+  "$F" reset-demos --task coffee_d0 --skill coffee_pod --assets "$P/astray/assets" --n "${POD_DEMOS:-150}" --seed 5007 \
+    --out "$P/astray_b.hdf5" --overwrite
 }
 reset_data_a() {
   skill_data "$C" stack_three_d0 cubeC 30 "${RESET_AUG_N:-500}" --seed 1
@@ -169,12 +189,16 @@ lid_adapter() {
 }
 # coffee_d0's adapters first (the ones a pod skill acts with), then the stack tasks'.
 queue_a() {
-  if [ "$WITH_POD" = 1 ]; then  # the pod adapter: rank 32 and twice the steps (later flags win over T's)
-    adapter coffee_d0_reset_coffee_pod "$P/pod2s_a.hdf5,$P/pod2s_b.hdf5" --reset_object coffee_pod \
-      --instruction "reset the coffee pod: stand it upright on the table within reach" --rank 32 \
-      --steps "$((2 * ADAPTER_STEPS))"
-  fi
   task_adapter coffee_d0
+  if [ "$WITH_POD" = 1 ]; then  # the pod adapter: rank 32 and twice the steps (later flags win over T's);
+    # since session 29 also on pods standing out of the task's range, mined with coffee_d0's adapter
+    astray_data
+    local pod_files="$P/pod2s_a.hdf5,$P/pod2s_b.hdf5"
+    [ -e "$P/astray_b.hdf5" ] && pod_files="$pod_files,$P/astray_a.hdf5,$P/astray_b.hdf5"
+    adapter coffee_d0_reset_coffee_pod "$pod_files" \
+      --reset_object coffee_pod --instruction "reset the coffee pod: stand it upright on the table within reach" \
+      --rank 32 --steps "$((2 * ADAPTER_STEPS))"
+  fi
   task_adapter stack_three_d0
   task_adapter stack_d0
 }
