@@ -158,6 +158,17 @@ TEST(TaskLogicTest, APodHeldLyingOrOffTheTableTopIsNotOutOfRange) {
   EXPECT_FALSE(TaskOodPredicates(TaskKind::kCoffee, s, PodRange()).at("pod_out_of_range")) << "not on the table top";
 }
 
+// A pod flung off the table came to rest at table height 13 m away in one re-made hand-labelled
+// episode (coffee_d0 seed 300203, labelled unrecoverable): off the table it is out of scope, not
+// the pod skill's.
+TEST(TaskLogicTest, APodStandingAtTableHeightBeyondItsEdgeIsOffTheTableNotOutOfRange) {
+  FakeScene s = CoffeeScene(0, 0, 2.0);
+  s.Put("coffee_pod", -4.0, -13.2, kTableTop_m + kCoffeePodHalfHeight_m);
+  const auto p = TaskOodPredicates(TaskKind::kCoffee, s, PodRange());
+  EXPECT_FALSE(p.at("pod_out_of_range"));
+  EXPECT_TRUE(p.at("pod_off_table"));
+}
+
 TEST(TaskLogicTest, WithoutTheTasksPlacementThereIsNoOutOfRangePredicate) {
   FakeScene s = CoffeeScene(0, 0, 2.0);
   s.Put("coffee_pod", -0.03, 0.06, kTableTop_m + kCoffeePodHalfHeight_m);

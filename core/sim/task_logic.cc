@@ -215,8 +215,10 @@ std::map<std::string, bool> TaskOodPredicates(TaskKind kind, const SceneQuery& s
       out["lid_closed_on_unseated_pod"] = s.LidAngle_rad() < 60 * kDeg && !seated && pod_at_rest;
       for (const PlacementRange& r : placement) {
         if (r.object != "coffee_pod") continue;
-        // Standing on the table top itself (not on the machine's base or against it), upright.
-        const bool standing = AxisTiltFromVertical_rad(pod) < 15 * kDeg && RestsOnTable(pod, kCoffeePodHalfHeight_m);
+        // Standing on the table top itself (not on the machine's base or against it; at its height
+        // but beyond its edge is pod_off_table alone), upright.
+        const bool standing =
+            AxisTiltFromVertical_rad(pod) < 15 * kDeg && RestsOnTable(pod, kCoffeePodHalfHeight_m) && OnTable(pod);
         out["pod_out_of_range"] = !held && standing && pod_at_rest && !InTaskRange(r, pod.p);
       }
       break;

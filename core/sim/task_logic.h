@@ -64,8 +64,9 @@ std::map<std::string, int> TaskSubtaskSignals(TaskKind kind, const SceneQuery& s
 // knocked over, misplaced, a lid shut on an unseated pod) holds only once that object rests
 // (SceneQuery::AtRest): a transient on the way to a good state is no failure. `placement` (the
 // task's placement ranges, TaskSpec::placement) adds the predicates about where the task puts an
-// object: "pod_out_of_range" (coffee), the pod standing upright on the table top, not held, at
-// rest, farther than kTaskRangeMargin_m outside the task's range for it, where the task's policy
+// object: "pod_out_of_range" (coffee), the pod standing upright on the table top (within its
+// edges), not held, at rest, farther than kTaskRangeMargin_m outside the task's range for it,
+// where the task's policy
 // never learned to pick it (a pod dropped mid-carry mostly lands so).
 std::map<std::string, bool> TaskOodPredicates(TaskKind kind, const SceneQuery& scene,
                                               const std::vector<PlacementRange>& placement = {});
