@@ -66,8 +66,7 @@ std::map<std::string, int> TaskSubtaskSignals(TaskKind kind, const SceneQuery& s
 // task's placement ranges, TaskSpec::placement) adds the predicates about where the task puts an
 // object: "pod_out_of_range" (coffee), the pod standing upright on the table top (within its
 // edges), not held, at rest, farther than kTaskRangeMargin_m outside the task's range for it,
-// where the task's policy
-// never learned to pick it (a pod dropped mid-carry mostly lands so).
+// where the task's policy never learned to pick it (a pod dropped mid-carry mostly lands so).
 std::map<std::string, bool> TaskOodPredicates(TaskKind kind, const SceneQuery& scene,
                                               const std::vector<PlacementRange>& placement = {});
 // How far outside the task's placement range an object may stand and still count as in it: a
