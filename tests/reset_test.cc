@@ -64,6 +64,10 @@ TEST(FailureAssetJson, RoundTripsEveryField) {
   hand.X_GE.q = Eigen::Quaterniond(0, 1, 0, 0);  // pointing down
   hand.gripper_closed = true;
   a.hand = hand;
+  Pose X_WG;
+  X_WG.p = Eigen::Vector3d(-0.03, 0.07, sim::kTableTop_m);
+  X_WG.q = QuatFromYaw(0.4);
+  a.X_WG_failure = X_WG;
   auto b = sim::ParseFailureAsset(sim::FailureAssetToJson(a), "rt");
   ASSERT_TRUE(b.ok()) << b.status();
   ASSERT_EQ(b->objects.size(), 2u);
@@ -75,7 +79,18 @@ TEST(FailureAssetJson, RoundTripsEveryField) {
   EXPECT_LT((b->hand->X_GE.p - hand.X_GE.p).norm(), 1e-12);
   EXPECT_LT(AngleBetween(b->hand->X_GE.q, hand.X_GE.q), 1e-9);
   EXPECT_TRUE(b->hand->gripper_closed);
+  ASSERT_TRUE(b->X_WG_failure.has_value());
+  EXPECT_LT((b->X_WG_failure->p - X_WG.p).norm(), 1e-12);
+  EXPECT_LT(AngleBetween(b->X_WG_failure->q, X_WG.q), 1e-9);
   EXPECT_EQ(sim::FailureAssetToJson(*b), sim::FailureAssetToJson(a));
+}
+
+TEST(FailureAssetJson, AFailurePoseOffTheTableTopIsNamed) {
+  std::string t = kPodAsset;
+  t.insert(t.rfind('}'), R"(, "at_failure": {"p_WG_m": [0.1, 0.2, 0.3], "q_WG_wxyz": [1, 0, 0, 0]})");
+  const absl::Status s = ParseError(t);
+  EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(s.message(), HasSubstr("field 'at_failure.p_WG_m': must lie on the table top"));
 }
 
 TEST(FailureAssetJson, AHandWithoutItsGripperFlagIsNamed) {
@@ -181,6 +196,12 @@ TEST(Extraction, RestoredStateGivesTheSameAssetBitForBit) {
   ASSERT_TRUE(restored.ok());
   EXPECT_EQ(sim::FailureAssetToJson(*restored), sim::FailureAssetToJson(*live));
   EXPECT_EQ(restored->joints_rad.count("coffee_lid_hinge"), 1u);
+  // Where the group stood: on the table top under the anchor.
+  ASSERT_TRUE(live->X_WG_failure.has_value());
+  const Eigen::Vector3d p_WM = env->ObjectPose_W("coffee_machine").p;
+  EXPECT_NEAR(live->X_WG_failure->p.x(), p_WM.x(), 1e-12);
+  EXPECT_NEAR(live->X_WG_failure->p.y(), p_WM.y(), 1e-12);
+  EXPECT_DOUBLE_EQ(live->X_WG_failure->p.z(), sim::kTableTop_m);
 }
 
 // A coffee_d0 scene with the pod standing on the holder's rim, 2.8 cm off its centre (where a
@@ -337,6 +358,27 @@ TEST(Placement, AStandingPodIsPlacedOutsideTheTasksRangeNearIt) {
   auto layout = sim::SampleFailureLayout(spec, objects, *lying, rng);
   ASSERT_TRUE(layout.ok()) << layout.status();
   EXPECT_TRUE(sim::InTaskRange(range, layout->X_WO.at("coffee_pod").p, 0.0));
+}
+
+TEST(Placement, AStandingPodIsPlacedNearWhereItFell) {
+  const sim::TaskSpec spec = Task("coffee_d0");
+  const auto objects = sim::BuildModel(spec).objects;
+  auto standing = sim::ParseFailureAsset(kStandingPodAsset, "standing");
+  ASSERT_TRUE(standing.ok()) << standing.status();
+  Pose X_WG;  // beside the machine (x 0, y -0.1, radius 0.13), where most drops mid-carry leave it
+  X_WG.p = Eigen::Vector3d(-0.03, 0.07, sim::kTableTop_m);
+  standing->X_WG_failure = X_WG;
+  const sim::PlacementRange& range = spec.placement[1];
+  for (uint64_t seed = 0; seed < 30; ++seed) {
+    std::mt19937_64 rng(seed);
+    auto layout = sim::SampleFailureLayout(spec, objects, *standing, rng);
+    ASSERT_TRUE(layout.ok()) << layout.status();
+    const Eigen::Vector3d p = layout->X_WO.at("coffee_pod").p;
+    EXPECT_LE(std::abs(p.x() - X_WG.p.x()), sim::kMisplacedJitter_m + 1e-12) << seed;
+    EXPECT_LE(std::abs(p.y() - X_WG.p.y()), sim::kMisplacedJitter_m + 1e-12) << seed;
+    EXPECT_FALSE(sim::InTaskRange(range, p)) << seed;
+    EXPECT_TRUE(sim::GroupPlacementValid(objects, *standing, *layout)) << seed;
+  }
 }
 
 TEST(Placement, IsDeterministicPerSeed) {

@@ -284,8 +284,7 @@ absl::StatusOr<ExtractSummary> ExtractAssets(const sim::TaskSpec& spec, const st
       ++sum.skipped[absl::StrCat("not resting: ", asset.status().message().substr(0, 40))];
       continue;
     }
-    asset->hand = sim::FailureAssetHand{
-        Compose(Inverse(sim::GroupFrame_W(env->ObjectPose_W(asset->anchor))), X_WE_failure), gripper_closed};
+    asset->hand = sim::FailureAssetHand{Compose(Inverse(*asset->X_WG_failure), X_WE_failure), gripper_closed};
     const std::string file = (fs::path(out_dir) / absl::StrCat(spec.id, "_", a.reset_object, "_", f.episode_id, ".json")).string();
     RETURN_IF_ERROR(arbiter::WriteFileAtomically(file, sim::FailureAssetToJson(*asset) + "\n"));
     ++sum.assets_per_skill[a.reset_object];

@@ -70,6 +70,11 @@ std::string FailureAssetToJson(const FailureAsset& a) {
                  {"q_GE_wxyz", {q.w(), q.x(), q.y(), q.z()}},
                  {"gripper_closed", a.hand->gripper_closed}};
   }
+  if (a.X_WG_failure) {
+    const Eigen::Quaterniond q = a.X_WG_failure->q.normalized();
+    const Eigen::Vector3d& p = a.X_WG_failure->p;
+    j["at_failure"] = {{"p_WG_m", {p.x(), p.y(), p.z()}}, {"q_WG_wxyz", {q.w(), q.x(), q.y(), q.z()}}};
+  }
   json src = json::parse(a.source_json, nullptr, false);
   j["source"] = src.is_discarded() ? json::object() : src;
   return j.dump(1);
@@ -151,6 +156,25 @@ absl::StatusOr<FailureAsset> ParseFailureAsset(const std::string& text, const st
     hand.X_GE.q = QuatFromWxyz(q).normalized();
     hand.gripper_closed = h["gripper_closed"].get<bool>();
     a.hand = hand;
+  }
+  if (j.contains("at_failure")) {
+    const json& w = j["at_failure"];
+    if (!w.is_object()) return FieldError(source, "at_failure", "must be an object");
+    double p[3], q[4];
+    if (auto s = ReadNumbers(w, "p_WG_m", 3, "at_failure.p_WG_m", source, p); !s.ok()) return s;
+    if (auto s = ReadNumbers(w, "q_WG_wxyz", 4, "at_failure.q_WG_wxyz", source, q); !s.ok()) return s;
+    const double norm = std::sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+    if (std::abs(norm - 1.0) > 1e-3) {
+      return FieldError(source, "at_failure.q_WG_wxyz", absl::StrCat("must be a unit quaternion (norm ", norm, ")"));
+    }
+    if (std::abs(p[0]) > 1.0 || std::abs(p[1]) > 1.0 || std::abs(p[2] - kTableTop_m) > 0.01) {
+      return FieldError(source, "at_failure.p_WG_m",
+                        absl::StrCat("must lie on the table top (z ", kTableTop_m, " m, |x| and |y| at most 1 m)"));
+    }
+    Pose X_WG;
+    X_WG.p = Eigen::Vector3d(p[0], p[1], p[2]);
+    X_WG.q = QuatFromWxyz(q).normalized();
+    a.X_WG_failure = X_WG;
   }
   if (j.contains("source")) {
     if (!j["source"].is_object()) return FieldError(source, "source", "must be an object");

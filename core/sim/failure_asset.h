@@ -14,6 +14,9 @@
 //    "hand": {"p_GE_m": [x, y, z], "q_GE_wxyz": [w, x, y, z], "gripper_closed": true},
 //                                  (optional: where the failure left the hand, in G; reset scenes
 //                                   may start with the hand there, as the closed loop does)
+//    "at_failure": {"p_WG_m": [x, y, z], "q_WG_wxyz": [w, x, y, z]},
+//                                  (optional: where G stood in the world at the failure; stage 4
+//                                   re-places a misplaced object near there, see failure_scene.h)
 //    "source": {...free-form provenance: episode, step, fault...}}
 #pragma once
 
@@ -44,6 +47,7 @@ struct FailureAsset {
   std::vector<FailureAssetObject> objects;
   std::map<std::string, double> joints_rad;  // e.g. the coffee lid's hinge when the machine is a member
   std::optional<FailureAssetHand> hand;       // absent in assets from before it was recorded
+  std::optional<Pose> X_WG_failure;           // G in the world at the failure; absent in older assets
   std::string source_json = "{}";            // provenance, kept verbatim (a JSON object)
 };
 
@@ -56,7 +60,9 @@ std::string FailureAssetToJson(const FailureAsset& asset);
 // version, missing/empty task_id, skill or anchor, no objects, objects[0] not the anchor, a
 // duplicate member, a position that is not 3 finite numbers, a quaternion that is not 4 finite
 // numbers of norm near 1, a joint value that is not finite, a hand that is not an object with a
-// position within 1 m of G, a unit quaternion and a boolean gripper_closed.
+// position within 1 m of G, a unit quaternion and a boolean gripper_closed, an at_failure that is
+// not an object with a position on the table top (z 0.8 m, |x| and |y| within 1 m) and a unit
+// quaternion.
 absl::StatusOr<FailureAsset> ParseFailureAsset(const std::string& json_text, const std::string& source);
 absl::StatusOr<FailureAsset> ReadFailureAssetFile(const std::string& path);
 // All *.json assets in `dir` (sorted by name) whose task and skill match (empty matches any).
