@@ -72,7 +72,7 @@ int RunResetAssets(const std::vector<std::string>& argv) {
 
 int RunResetDemos(const std::vector<std::string>& argv) {
   auto args = ParseArgs(argv, {"task", "skill", "assets", "n", "out", "seed", "max_attempts", "attempts", "config_dir",
-                               "max_assets"},
+                               "max_assets", "from_failures"},
                         {"overwrite", "images"});
   if (!args.ok()) return Fail(args.status());
   if (!args->Has("task") || !args->Has("skill") || !args->Has("assets")) {
@@ -90,7 +90,8 @@ int RunResetDemos(const std::vector<std::string>& argv) {
   }
   auto max_assets = args->GetInt("max_assets", 40);
   if (!max_assets.ok()) return Fail(max_assets.status());
-  // The assets travel in the dataset's env_kwargs (an HDF5 attribute: kept well below 64 KiB).
+  // The assets travel in the dataset's env_kwargs, the first --max_assets by file name (a
+  // variable-length string attribute, kept in the file's heap: 40 standing-pod assets are 87 KB).
   if (static_cast<int>(assets->size()) > *max_assets) assets->resize(*max_assets);
   const size_t n_assets = assets->size();
   auto reset_spec = sim::MakeResetTaskSpec(*spec, args->Get("skill"), *std::move(assets));
@@ -108,6 +109,19 @@ int RunResetDemos(const std::vector<std::string>& argv) {
   o.out_path = measure ? "" : args->Get("out");
   o.overwrite = args->Has("overwrite");
   o.images = args->Has("images");
+  if (args->Has("from_failures")) {
+    // Start from the mined failures' exact states (the skill's own, arm included), not new scenes.
+    auto mined = reset::ReadMinedFailures(args->Get("from_failures") + "/failures.jsonl", *spec);
+    if (!mined.ok()) return Fail(mined.status());
+    auto states = reset::FailureStates(*mined, args->Get("skill"));
+    if (!states.ok()) return Fail(states.status());
+    if (states->empty()) {
+      return Fail(absl::NotFoundError(absl::StrCat("no reset failures of ", args->Get("skill"), " in ",
+                                                   args->Get("from_failures"), "/failures.jsonl")));
+    }
+    o.start_states = *std::move(states);
+    std::printf("starting from %zu mined failure states, each settled with the arm held\n", o.start_states.size());
+  }
   // Demos written against the goal (attempts when only measuring).
   Progress progress(absl::StrCat("reset demos ", reset_spec->reset_skill), measure ? *attempts : *n);
   o.on_attempt = [&](const reset::DemoStats& s) {
@@ -140,8 +154,9 @@ const CommandRegistrar kAssets("reset-assets",
                                &RunResetAssets);
 const CommandRegistrar kDemos("reset-demos",
                               "reset-demos --task T --skill S --assets DIR (--out F.hdf5 [--n 20] | --attempts K)\n"
-                              "          [--seed S] [--max_attempts M] [--overwrite] [--images]\n"
-                              "          scripted reset demos on new failure scenes (stages 4-5), a source for `flare augment`",
+                              "          [--seed S] [--max_attempts M] [--overwrite] [--images] [--from_failures MINE_DIR]\n"
+                              "          scripted reset demos on new failure scenes (stages 4-5), a source for `flare augment`;\n"
+                              "          with --from_failures, from the mined failures' exact states instead",
                               &RunResetDemos);
 
 }  // namespace

@@ -9,6 +9,7 @@
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
+#include "core/data/hdf5_writer.h"
 #include "core/reset/demos.h"
 #include "core/reset/mining.h"
 #include "core/sim/env.h"
@@ -360,27 +361,6 @@ TEST(Placement, AStandingPodIsPlacedOutsideTheTasksRangeNearIt) {
   EXPECT_TRUE(sim::InTaskRange(range, layout->X_WO.at("coffee_pod").p, 0.0));
 }
 
-TEST(Placement, AStandingPodIsPlacedNearWhereItFell) {
-  const sim::TaskSpec spec = Task("coffee_d0");
-  const auto objects = sim::BuildModel(spec).objects;
-  auto standing = sim::ParseFailureAsset(kStandingPodAsset, "standing");
-  ASSERT_TRUE(standing.ok()) << standing.status();
-  Pose X_WG;  // beside the machine (x 0, y -0.1, radius 0.13), where most drops mid-carry leave it
-  X_WG.p = Eigen::Vector3d(-0.03, 0.07, sim::kTableTop_m);
-  standing->X_WG_failure = X_WG;
-  const sim::PlacementRange& range = spec.placement[1];
-  for (uint64_t seed = 0; seed < 30; ++seed) {
-    std::mt19937_64 rng(seed);
-    auto layout = sim::SampleFailureLayout(spec, objects, *standing, rng);
-    ASSERT_TRUE(layout.ok()) << layout.status();
-    const Eigen::Vector3d p = layout->X_WO.at("coffee_pod").p;
-    EXPECT_LE(std::abs(p.x() - X_WG.p.x()), sim::kMisplacedJitter_m + 1e-12) << seed;
-    EXPECT_LE(std::abs(p.y() - X_WG.p.y()), sim::kMisplacedJitter_m + 1e-12) << seed;
-    EXPECT_FALSE(sim::InTaskRange(range, p)) << seed;
-    EXPECT_TRUE(sim::GroupPlacementValid(objects, *standing, *layout)) << seed;
-  }
-}
-
 TEST(Placement, IsDeterministicPerSeed) {
   const sim::TaskSpec spec = CoffeeWithRandomGroupPlacement();
   const auto objects = sim::BuildModel(spec).objects;
@@ -658,6 +638,60 @@ TEST(ResetExpert, APodStandingOutOfRangeIsCarriedBackWithoutStandingItUp) {
     }
   }
   EXPECT_GE(successes, 3);
+}
+
+// A reset env with one standing-pod asset, and the exact state of its scene for `seed`.
+std::vector<double> StandingPodSceneState(const sim::TaskSpec& reset_spec, uint64_t seed, Eigen::Vector3d* p_W_pod) {
+  auto env = sim::Env::Create(reset_spec);
+  EXPECT_TRUE(env.ok()) << env.status();
+  EXPECT_TRUE((*env)->Reset(seed).ok());
+  *p_W_pod = (*env)->ObjectPose_W("coffee_pod").p;
+  return (*env)->GetFlatState();
+}
+
+TEST(ResetDemos, StartFromTheGivenStatesNotNewScenes) {
+  const sim::TaskSpec spec = Task("coffee_d0");
+  auto standing = sim::ParseFailureAsset(kStandingPodAsset, "standing");
+  ASSERT_TRUE(standing.ok());
+  auto reset_spec = sim::MakeResetTaskSpec(spec, "coffee_pod", {*standing});
+  ASSERT_TRUE(reset_spec.ok()) << reset_spec.status();
+  Eigen::Vector3d p_W_start, p_W_seed0;
+  const std::vector<double> start = StandingPodSceneState(*reset_spec, 41, &p_W_start);
+  StandingPodSceneState(*reset_spec, 0, &p_W_seed0);
+  ASSERT_GT((p_W_start - p_W_seed0).norm(), 0.01);  // the attempt's own scene would be elsewhere
+  const std::string dir = TestDir();
+  reset::DemoOptions o;
+  o.num_demos = 1;
+  o.max_attempts = 4;
+  o.seed = 0;
+  o.out_path = dir + "/from_state.hdf5";
+  o.start_states = {start};
+  auto stats = reset::RecordResetDemos(*reset_spec, o);
+  ASSERT_TRUE(stats.ok()) << stats.status();
+  auto reader = data::DatasetReader::Open(o.out_path);
+  ASSERT_TRUE(reader.ok()) << reader.status();
+  auto rec = (*reader)->ReadDemo("demo_0");
+  ASSERT_TRUE(rec.ok()) << rec.status();
+  auto env = sim::Env::Create(*reset_spec);
+  ASSERT_TRUE(env.ok());
+  ASSERT_TRUE((*env)->Reset(0).ok());
+  ASSERT_TRUE((*env)->SetFlatState(rec->states.at(0)).ok());
+  EXPECT_LT(((*env)->ObjectPose_W("coffee_pod").p - p_W_start).norm(), 0.005);  // settled where it stood
+}
+
+TEST(ResetDemos, AStartStateOfTheWrongSizeIsInvalid) {
+  const sim::TaskSpec spec = Task("coffee_d0");
+  auto standing = sim::ParseFailureAsset(kStandingPodAsset, "standing");
+  ASSERT_TRUE(standing.ok());
+  auto reset_spec = sim::MakeResetTaskSpec(spec, "coffee_pod", {*standing});
+  ASSERT_TRUE(reset_spec.ok());
+  reset::DemoOptions o;
+  o.num_demos = 0;
+  o.max_attempts = 1;
+  o.start_states = {{0.0, 1.0, 2.0}};
+  auto stats = reset::RecordResetDemos(*reset_spec, o);
+  EXPECT_EQ(stats.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(stats.status().message(), HasSubstr("start state 0"));
 }
 
 TEST(MinedFailures, MalformedLineNamesLineAndField) {

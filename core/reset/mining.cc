@@ -249,21 +249,8 @@ absl::StatusOr<ExtractSummary> ExtractAssets(const sim::TaskSpec& spec, const st
     // Where the failure left the hand (kept in the asset, relative to the group once at rest).
     const Pose X_WE_failure = env->EefPose_W();
     const bool gripper_closed = env->GripperOpening_m() < 0.07;  // not fully open (0.08 m)
-    // Settle: hold the arm, open the hand, step until no object moves (0.5 mm, 0.3 deg per step).
-    int settle_steps = 0;
-    for (; settle_steps < kMaxSettleSteps; ++settle_steps) {
-      std::vector<Pose> before;
-      for (const auto& name : env->ObjectNames()) before.push_back(env->ObjectPose_W(name));
-      ASSIGN_OR_RETURN(sim::StepResult r, env->Step({0, 0, 0, 0, 0, 0, -1}));
-      (void)r;
-      bool still = true;
-      const auto names = env->ObjectNames();
-      for (size_t k = 0; k < names.size() && still; ++k) {
-        const Pose X = env->ObjectPose_W(names[k]);
-        still = (X.p - before[k].p).norm() < 5e-4 && AngleBetween(X.q, before[k].q) < 5e-3;
-      }
-      if (still) break;
-    }
+    // Settle: hold the arm, open the hand, step until no object moves.
+    ASSIGN_OR_RETURN(const int settle_steps, SettleWithArmHeld(*env, kMaxSettleSteps));
     // A failure that undid itself while settling (a cube tumbling flat) is no failure to reset.
     if (const sim::ResetSkill* skill = sim::FindResetSkill(spec, a.reset_object)) {
       const auto preds = env->OodPredicates();

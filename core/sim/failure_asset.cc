@@ -34,6 +34,23 @@ absl::Status ReadNumbers(const json& j, const std::string& key, size_t n, const 
   return absl::OkStatus();
 }
 
+// Reads a position (3 finite numbers under `p_key`) and a unit quaternion (4 under `q_key`,
+// w x y z, norm within 1e-3 of 1) of the object `j`, whose field name is `field`.
+absl::Status ReadPose(const json& j, const std::string& p_key, const std::string& q_key, const std::string& field,
+                      const std::string& source, Pose* X) {
+  const std::string prefix = field.empty() ? "" : field + ".";
+  double p[3], q[4];
+  if (auto s = ReadNumbers(j, p_key, 3, prefix + p_key, source, p); !s.ok()) return s;
+  if (auto s = ReadNumbers(j, q_key, 4, prefix + q_key, source, q); !s.ok()) return s;
+  const double norm = std::sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+  if (std::abs(norm - 1.0) > 1e-3) {
+    return FieldError(source, prefix + q_key, absl::StrCat("must be a unit quaternion (norm ", norm, ")"));
+  }
+  X->p = Eigen::Vector3d(p[0], p[1], p[2]);
+  X->q = QuatFromWxyz(q).normalized();
+  return absl::OkStatus();
+}
+
 absl::StatusOr<std::string> RequiredString(const json& j, const std::string& key, const std::string& field,
                                            const std::string& source) {
   if (!j.contains(key)) return FieldError(source, field, "missing");
@@ -108,18 +125,11 @@ absl::StatusOr<FailureAsset> ParseFailureAsset(const std::string& text, const st
     if (!seen.insert(*name).second) return FieldError(source, field + ".name", absl::StrCat("duplicate member '", *name, "'"));
     FailureAssetObject m;
     m.name = *name;
-    double p[3], q[4];
-    if (auto s = ReadNumbers(o, "p_GO_m", 3, field + ".p_GO_m", source, p); !s.ok()) return s;
-    if (auto s = ReadNumbers(o, "q_GO_wxyz", 4, field + ".q_GO_wxyz", source, q); !s.ok()) return s;
-    const double norm = std::sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
-    if (std::abs(norm - 1.0) > 1e-3) {
-      return FieldError(source, field + ".q_GO_wxyz", absl::StrCat("must be a unit quaternion (norm ", norm, ")"));
-    }
-    if (std::abs(p[0]) > 1.0 || std::abs(p[1]) > 1.0 || p[2] < -0.1 || p[2] > 1.0) {
+    if (auto s = ReadPose(o, "p_GO_m", "q_GO_wxyz", field, source, &m.X_GO); !s.ok()) return s;
+    const Eigen::Vector3d& p = m.X_GO.p;
+    if (std::abs(p.x()) > 1.0 || std::abs(p.y()) > 1.0 || p.z() < -0.1 || p.z() > 1.0) {
       return FieldError(source, field + ".p_GO_m", "lies more than 1 m from the anchor or below the table");
     }
-    m.X_GO.p = Eigen::Vector3d(p[0], p[1], p[2]);
-    m.X_GO.q = QuatFromWxyz(q).normalized();
     a.objects.push_back(m);
   }
   if (a.objects[0].name != a.anchor) {
@@ -138,42 +148,24 @@ absl::StatusOr<FailureAsset> ParseFailureAsset(const std::string& text, const st
   if (j.contains("hand")) {
     const json& h = j["hand"];
     if (!h.is_object()) return FieldError(source, "hand", "must be an object");
-    double p[3], q[4];
-    if (auto s = ReadNumbers(h, "p_GE_m", 3, "hand.p_GE_m", source, p); !s.ok()) return s;
-    if (auto s = ReadNumbers(h, "q_GE_wxyz", 4, "hand.q_GE_wxyz", source, q); !s.ok()) return s;
-    const double norm = std::sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
-    if (std::abs(norm - 1.0) > 1e-3) {
-      return FieldError(source, "hand.q_GE_wxyz", absl::StrCat("must be a unit quaternion (norm ", norm, ")"));
-    }
-    if (Eigen::Vector3d(p[0], p[1], p[2]).norm() > 1.0) {
-      return FieldError(source, "hand.p_GE_m", "lies more than 1 m from the group frame");
-    }
+    FailureAssetHand hand;
+    if (auto s = ReadPose(h, "p_GE_m", "q_GE_wxyz", "hand", source, &hand.X_GE); !s.ok()) return s;
+    if (hand.X_GE.p.norm() > 1.0) return FieldError(source, "hand.p_GE_m", "lies more than 1 m from the group frame");
     if (!h.contains("gripper_closed") || !h["gripper_closed"].is_boolean()) {
       return FieldError(source, "hand.gripper_closed", "must be true or false");
     }
-    FailureAssetHand hand;
-    hand.X_GE.p = Eigen::Vector3d(p[0], p[1], p[2]);
-    hand.X_GE.q = QuatFromWxyz(q).normalized();
     hand.gripper_closed = h["gripper_closed"].get<bool>();
     a.hand = hand;
   }
   if (j.contains("at_failure")) {
     const json& w = j["at_failure"];
     if (!w.is_object()) return FieldError(source, "at_failure", "must be an object");
-    double p[3], q[4];
-    if (auto s = ReadNumbers(w, "p_WG_m", 3, "at_failure.p_WG_m", source, p); !s.ok()) return s;
-    if (auto s = ReadNumbers(w, "q_WG_wxyz", 4, "at_failure.q_WG_wxyz", source, q); !s.ok()) return s;
-    const double norm = std::sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
-    if (std::abs(norm - 1.0) > 1e-3) {
-      return FieldError(source, "at_failure.q_WG_wxyz", absl::StrCat("must be a unit quaternion (norm ", norm, ")"));
-    }
-    if (std::abs(p[0]) > 1.0 || std::abs(p[1]) > 1.0 || std::abs(p[2] - kTableTop_m) > 0.01) {
+    Pose X_WG;
+    if (auto s = ReadPose(w, "p_WG_m", "q_WG_wxyz", "at_failure", source, &X_WG); !s.ok()) return s;
+    if (std::abs(X_WG.p.x()) > 1.0 || std::abs(X_WG.p.y()) > 1.0 || std::abs(X_WG.p.z() - kTableTop_m) > 0.01) {
       return FieldError(source, "at_failure.p_WG_m",
                         absl::StrCat("must lie on the table top (z ", kTableTop_m, " m, |x| and |y| at most 1 m)"));
     }
-    Pose X_WG;
-    X_WG.p = Eigen::Vector3d(p[0], p[1], p[2]);
-    X_WG.q = QuatFromWxyz(q).normalized();
     a.X_WG_failure = X_WG;
   }
   if (j.contains("source")) {

@@ -15,8 +15,8 @@
 //                                  (optional: where the failure left the hand, in G; reset scenes
 //                                   may start with the hand there, as the closed loop does)
 //    "at_failure": {"p_WG_m": [x, y, z], "q_WG_wxyz": [w, x, y, z]},
-//                                  (optional: where G stood in the world at the failure; stage 4
-//                                   re-places a misplaced object near there, see failure_scene.h)
+//                                  (optional: where G stood in the world at the failure, for the
+//                                   record; stage 4 draws new poses without it, docs/reset.md)
 //    "source": {...free-form provenance: episode, step, fault...}}
 #pragma once
 

@@ -71,17 +71,6 @@ absl::StatusOr<SceneLayout> SampleFailureLayout(const TaskSpec& spec, const std:
         x_range[1] = std::min(x_range[1], pr.x_max_m + kMisplacedReach_m);
         y_range[0] = std::max(y_range[0], pr.y_min_m - kMisplacedReach_m);
         y_range[1] = std::min(y_range[1], pr.y_max_m + kMisplacedReach_m);
-        if (asset.X_WG_failure) {  // near where it stood, when that lies in the box
-          const Eigen::Vector3d& p_W = asset.X_WG_failure->p;
-          const double near_x[2] = {std::max(x_range[0], p_W.x() - kMisplacedJitter_m),
-                                    std::min(x_range[1], p_W.x() + kMisplacedJitter_m)};
-          const double near_y[2] = {std::max(y_range[0], p_W.y() - kMisplacedJitter_m),
-                                    std::min(y_range[1], p_W.y() + kMisplacedJitter_m)};
-          if (near_x[0] < near_x[1] && near_y[0] < near_y[1]) {
-            x_range[0] = near_x[0], x_range[1] = near_x[1];
-            y_range[0] = near_y[0], y_range[1] = near_y[1];
-          }
-        }
         continue;
       }
       x_range[0] = pr.x_min_m, x_range[1] = pr.x_max_m;

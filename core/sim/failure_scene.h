@@ -29,15 +29,10 @@ inline constexpr int kGroupTries = 500;
 // kTaskRangeMargin_m, task_logic.h) and at most this far outside it along x and y, where slips and
 // drops leave it.
 inline constexpr double kMisplacedReach_m = 0.20;
-// An asset that knows where its group stood at the failure (FailureAsset::X_WG_failure) is
-// re-placed within this far of there along x and y (still outside the range, within the box
-// above): dropped pods land in a few places, mostly beside the machine, not all over the box.
-inline constexpr double kMisplacedJitter_m = 0.05;
 inline constexpr int kObjectTries = 200;
 
 // Stage 4: a failure scene for `asset` (a "task_range" skill's group within the task's range for
-// its anchor; its own object standing upright outside it, see kMisplacedReach_m and
-// kMisplacedJitter_m).
+// its anchor; its own object standing upright outside it, see kMisplacedReach_m).
 // FAILED_PRECONDITION when no valid placement was found
 // in kGroupTries group draws (the message names the asset's skill and the obstacle);
 // INVALID_ARGUMENT when a member is not one of `objects`.
