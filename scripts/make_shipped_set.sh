@@ -28,8 +28,11 @@
 # of coffee_d0's adapter under `--fault drop:90` are mined, their pods standing out of the task's
 # range cut into assets, and 2 x 150 expert demos made on them (about 5 min), the pod adapter on
 # the 600 demos then taking about 20 min.
-# It takes no INIT_DIR. Smoke run (3 min): `POD_BACKBONE=1 BACKBONE_STEPS=20 FT_STEPS=20
-# ADAPTER_STEPS=20 RESET_DIR=/tmp/rs RESET_AUG_N=3 POD_DEMOS=3 MINE_N=10 scripts/make_shipped_set.sh /tmp/ss`.
+# It takes no INIT_DIR. Smoke run (about 1 min, session 30, after `N=10 scripts/make_data_files.sh`,
+# 30 s, in a fresh clone): `POD_BACKBONE=1 BACKBONE_STEPS=20 FT_STEPS=20
+# ADAPTER_STEPS=20 RESET_DIR=/tmp/rs RESET_AUG_N=3 POD_DEMOS=3 MINE_N=10 scripts/make_shipped_set.sh /tmp/ss`
+# (its untrained coffee_d0 adapter leaves no pod standing out of range: the mined step writes no
+# asset, says so and is skipped).
 #
 # The data files must exist (scripts/make_data_files.sh makes them, 24 min); the reset
 # skills' data are made here if missing. FLARE (default build/bin/flare) picks the binary; FT_STEPS
@@ -110,11 +113,13 @@ astray_data() {  # pods standing out of the task's range (session 29): mined und
   [ -e "$P/astray_b.hdf5" ] && return 0
   echo "== $(date +%T) coffee_pod reset data: pods dropped mid-carry"
   "$F" mine --task coffee_d0 --model "$OUT" --n "${MINE_N:-200}" --workers 1 --fault drop:90 --out "$P/mine_drop90"
-  "$F" reset-assets --task coffee_d0 --from "$P/mine_drop90" --out "$P/astray" --skill coffee_pod
-  if [ -z "$(ls -A "$P/astray/assets" 2>/dev/null)" ]; then  # a smoke run's untrained adapter drops nothing
+  local rc=0
+  "$F" reset-assets --task coffee_d0 --from "$P/mine_drop90" --out "$P/astray" --skill coffee_pod || rc=$?
+  if [ "$rc" = 3 ]; then  # reset-assets wrote no asset: a smoke run's untrained adapter drops nothing
     echo "make_shipped_set: no pod was mined out of the task's range; the pod adapter learns without them"
     return 0
   fi
+  [ "$rc" = 0 ] || { echo "make_shipped_set: reset-assets failed (exit $rc)" >&2; return "$rc"; }
   "$F" reset-demos --task coffee_d0 --skill coffee_pod --assets "$P/astray/assets" --n "${POD_DEMOS:-150}" --seed 7 \
     --out "$P/astray_a.hdf5" --overwrite
   "$F" reset-demos --task coffee_d0 --skill coffee_pod --assets "$P/astray/assets" --n "${POD_DEMOS:-150}" --seed 5007 \
