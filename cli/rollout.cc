@@ -14,7 +14,7 @@ namespace flare::cli {
 namespace {
 
 int RunRollout(const std::vector<std::string>& argv) {
-  auto args = ParseArgs(argv, {"task", "model", "adapter", "n", "video", "video_count", "seed", "exec", "workers", "threads", "trace", "ensemble", "reset_skill", "assets", "trace_count", "from_failures", "fault", "stall_kick"}, {"home_arm"});
+  auto args = ParseArgs(argv, {"task", "model", "adapter", "n", "video", "video_count", "seed", "exec", "workers", "threads", "trace", "ensemble", "reset_skill", "assets", "trace_count", "from_failures", "fault", "stall_kick"}, {"home_arm", "settle"});
   auto fail = [](const absl::Status& s) {
     std::fprintf(stderr, "flare rollout: %s\n", s.ToString().c_str());
     return 1;
@@ -35,6 +35,9 @@ int RunRollout(const std::vector<std::string>& argv) {
   if (args->Has("reset_skill") != args->Has("assets")) {
     return fail(absl::InvalidArgumentError("--reset_skill S and --assets DIR go together"));
   }
+  if (args->Has("settle") && !args->Has("from_failures")) {
+    return fail(absl::InvalidArgumentError("--settle needs --from_failures DIR"));
+  }
   if (args->Has("home_arm") && !args->Has("from_failures")) {
     return fail(absl::InvalidArgumentError("--home_arm needs --from_failures DIR"));
   }
@@ -52,8 +55,9 @@ int RunRollout(const std::vector<std::string>& argv) {
                                                    "/failures.jsonl")));
     }
     start_states = *std::move(states);
-    std::printf("starting from %zu mined failure states%s\n", start_states.size(),
-                args->Has("home_arm") ? ", the arm moved home" : "");
+    std::printf("starting from %zu mined failure states%s%s\n", start_states.size(),
+                args->Has("home_arm") ? ", the arm moved home" : "",
+                args->Has("settle") ? ", settled with the arm held" : "");
   }
   if (args->Has("reset_skill")) {
     // The skill's own randomised reset environment: failure scenes built from the mined assets,
@@ -83,6 +87,7 @@ int RunRollout(const std::vector<std::string>& argv) {
   ro.trace_dir = args->Get("trace");
   ro.start_states = std::move(start_states);
   ro.home_arm = args->Has("home_arm");
+  ro.settle_start = args->Has("settle");
   auto trace_count = args->GetInt("trace_count", ro.trace_count);
   if (!trace_count.ok()) return fail(trace_count.status());
   ro.trace_count = *trace_count;
@@ -125,7 +130,7 @@ int RunRollout(const std::vector<std::string>& argv) {
 }
 
 const CommandRegistrar kReg("rollout",
-                            "rollout --task T --model DIR [--adapter NAME] [--n 50] [--video DIR] [--trace DIR --trace_count N] [--exec K] [--ensemble M] [--reset_skill S --assets DIR] [--from_failures MINE_DIR [--home_arm]] [--fault KIND:STEP[:OBJECT[:M]]] [--stall_kick STILL[:M[:GRIP]]] [--workers W]\n"
+                            "rollout --task T --model DIR [--adapter NAME] [--n 50] [--video DIR] [--trace DIR --trace_count N] [--exec K] [--ensemble M] [--reset_skill S --assets DIR] [--from_failures MINE_DIR [--home_arm] [--settle]] [--fault KIND:STEP[:OBJECT[:M]]] [--stall_kick STILL[:M[:GRIP]]] [--workers W]\n"
                             "                                 run a policy adapter in-process on the simulator; success rate with its Wilson interval",
                             &RunRollout);
 

@@ -386,6 +386,20 @@ TEST(EnvTest, APodDisplacedFarFromItsRangeIsOutOfRange) {
   EXPECT_TRUE(env->OodPredicates().at("pod_out_of_range")) << p.transpose();
 }
 
+TEST(EnvTest, SettlingWithTheArmHeldStopsOnceTheObjectsRest) {
+  auto env = MakeEnv("coffee_d0");
+  ASSERT_TRUE(env->InjectFault({FaultKind::kToppleObject, "coffee_pod", 0.0, 1}).ok());  // tips over now
+  const Eigen::Vector3d p_WE_before = env->EefPose_W().p;
+  auto steps = SettleWithArmHeld(*env);
+  ASSERT_TRUE(steps.ok()) << steps.status();
+  EXPECT_GT(*steps, 0);
+  EXPECT_LT(*steps, kMaxSettleSteps);
+  auto again = SettleWithArmHeld(*env);  // already at rest: the first step is still
+  ASSERT_TRUE(again.ok());
+  EXPECT_EQ(*again, 0);
+  EXPECT_LT((env->EefPose_W().p - p_WE_before).norm(), 0.01);
+}
+
 TEST(EnvTest, DisplaceFaultMovesTheObjectByTheMagnitude) {
   auto env = MakeEnv("stack_d0");
   const Eigen::Vector3d before = env->ObjectPose_W("cubeB").p;

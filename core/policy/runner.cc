@@ -116,6 +116,7 @@ absl::StatusOr<RolloutReport> RunRollouts(Policy* policy, const sim::TaskSpec& s
       absl::Status st = (*env)->Reset(seed);
       if (st.ok() && !o.start_states.empty()) st = (*env)->SetFlatState(o.start_states[i % o.start_states.size()]);
       if (st.ok() && !o.start_states.empty() && o.home_arm) st = (*env)->HomeArm(seed);
+      if (st.ok() && !o.start_states.empty() && o.settle_start) st = sim::SettleWithArmHeld(**env).status();
       PolicyRunner runner(policy, o.adapter_id, instruction, o.exec_steps);
       runner.SetTemporalEnsemble(o.ensemble_m);
       std::unique_ptr<data::VideoWriter> video;

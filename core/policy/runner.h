@@ -69,6 +69,9 @@ struct RolloutOptions {
   // its home pose (Env::HomeArm), the objects kept.
   std::vector<std::vector<double>> start_states;
   bool home_arm = false;
+  // With start_states: settle the scene first with the arm held (sim::SettleWithArmHeld, after
+  // home_arm), as the closed loop starts a reset only once the object rests.
+  bool settle_start = false;
   // Faults injected into every episode, each (step, fault) just before that step's observation, as
   // `flare eval --fault` does; the fault's random direction is drawn from its seed mixed with the
   // episode's, so each episode gets its own and a rerun the same.

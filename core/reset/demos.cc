@@ -48,24 +48,6 @@ int FirstRise(const std::vector<int>& s) {
 }
 }  // namespace
 
-absl::StatusOr<int> SettleWithArmHeld(sim::Env& env, int max_steps) {
-  const std::vector<std::string> names = env.ObjectNames();
-  int steps = 0;
-  for (; steps < max_steps; ++steps) {
-    std::vector<Pose> before;
-    for (const auto& name : names) before.push_back(env.ObjectPose_W(name));
-    ASSIGN_OR_RETURN(sim::StepResult r, env.Step({0, 0, 0, 0, 0, 0, -1}));
-    (void)r;
-    bool still = true;
-    for (size_t k = 0; k < names.size() && still; ++k) {
-      const Pose X = env.ObjectPose_W(names[k]);
-      still = (X.p - before[k].p).norm() < 5e-4 && AngleBetween(X.q, before[k].q) < 5e-3;
-    }
-    if (still) break;
-  }
-  return steps;
-}
-
 absl::StatusOr<DemoStats> RecordResetDemos(const sim::TaskSpec& spec, const DemoOptions& o) {
   if (spec.reset_skill.empty()) {
     return absl::InvalidArgumentError(absl::StrCat("task ", spec.id, " is not a reset skill's environment"));
@@ -96,7 +78,7 @@ absl::StatusOr<DemoStats> RecordResetDemos(const sim::TaskSpec& spec, const Demo
       if (auto st = env->SetFlatState(o.start_states[k]); !st.ok()) {
         return absl::InvalidArgumentError(absl::StrCat("start state ", k, ": ", st.message()));
       }
-      ASSIGN_OR_RETURN(int settled, SettleWithArmHeld(*env, kStartSettleSteps));
+      ASSIGN_OR_RETURN(int settled, sim::SettleWithArmHeld(*env));
       (void)settled;
     }
     ASSIGN_OR_RETURN(auto expert, sim::ScriptedExpert::Create(spec, seed));

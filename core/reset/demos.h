@@ -44,9 +44,6 @@ struct DemoStats {
   std::vector<uint64_t> failed_seeds;
 };
 
-// The most steps a start state is settled for (as stage 3 settles a failure, mining.h).
-inline constexpr int kStartSettleSteps = 60;
-
 struct DemoOptions {
   int num_demos = 20;     // stop after this many demos written (0: run exactly max_attempts)
   int max_attempts = 0;   // 0: 3 * num_demos + 10
@@ -58,13 +55,9 @@ struct DemoOptions {
   bool images = false;
   // Non-empty: attempt k starts from start_states[k % size] (a mined failure's exact simulator
   // state, FailureStates in mining.h) instead of a new failure scene, first settled with the arm
-  // held (SettleWithArmHeld, not recorded): the states the skill meets in the closed loop.
+  // held (sim::SettleWithArmHeld, not recorded): the states the skill meets in the closed loop.
   std::vector<std::vector<double>> start_states;
 };
-
-// Holds the arm still with the gripper open and steps until no object moves (0.5 mm and 0.3
-// degrees in a step) or `max_steps` pass; returns the steps taken before the still one.
-absl::StatusOr<int> SettleWithArmHeld(sim::Env& env, int max_steps);
 
 
 // Runs the skill's expert on failure scenes. `reset_spec` must be a reset skill's environment

@@ -250,7 +250,7 @@ absl::StatusOr<ExtractSummary> ExtractAssets(const sim::TaskSpec& spec, const st
     const Pose X_WE_failure = env->EefPose_W();
     const bool gripper_closed = env->GripperOpening_m() < 0.07;  // not fully open (0.08 m)
     // Settle: hold the arm, open the hand, step until no object moves.
-    ASSIGN_OR_RETURN(const int settle_steps, SettleWithArmHeld(*env, kMaxSettleSteps));
+    ASSIGN_OR_RETURN(const int settle_steps, sim::SettleWithArmHeld(*env));
     // A failure that undid itself while settling (a cube tumbling flat) is no failure to reset.
     if (const sim::ResetSkill* skill = sim::FindResetSkill(spec, a.reset_object)) {
       const auto preds = env->OodPredicates();

@@ -56,8 +56,6 @@ std::vector<std::string> ErrorGroupBodies(const sim::TaskSpec& spec, const std::
 absl::StatusOr<std::vector<std::vector<double>>> FailureStates(const std::vector<MinedFailure>& failures,
                                                                const std::string& skill);
 
-inline constexpr int kMaxSettleSteps = 60;
-
 struct ExtractSummary {
   std::map<std::string, int> assets_per_skill;
   std::map<std::string, int> skipped;  // reason -> count (retry analyses, resting checks, ...)
@@ -65,7 +63,7 @@ struct ExtractSummary {
 };
 
 // Stage 3 for every reset analysis in `failures`: restore the state at failure_timestep exactly,
-// let the scene come to rest (the arm holding still, gripper open, at most kMaxSettleSteps
+// let the scene come to rest (the arm holding still, gripper open, at most sim::kMaxSettleSteps
 // control steps: a failure is often first seen while the object still tumbles), cut out the
 // error group, write <out_dir>/<task>_<skill>_<episode_id>.json (temp file + rename).
 // `skill_filter` (when non-empty) keeps one skill. Failures of a different task, retry analyses

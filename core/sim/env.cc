@@ -873,4 +873,22 @@ void Env::ReplayPhysicsOnly(const std::vector<double>& control_log) {
   }
 }
 
+absl::StatusOr<int> SettleWithArmHeld(Env& env, int max_steps) {
+  const std::vector<std::string> names = env.ObjectNames();
+  int steps = 0;
+  for (; steps < max_steps; ++steps) {
+    std::vector<Pose> before;
+    for (const auto& name : names) before.push_back(env.ObjectPose_W(name));
+    ASSIGN_OR_RETURN(StepResult r, env.Step({0, 0, 0, 0, 0, 0, -1}));
+    (void)r;
+    bool still = true;
+    for (size_t k = 0; k < names.size() && still; ++k) {
+      const Pose X = env.ObjectPose_W(names[k]);
+      still = (X.p - before[k].p).norm() < 5e-4 && AngleBetween(X.q, before[k].q) < 5e-3;
+    }
+    if (still) break;
+  }
+  return steps;
+}
+
 }  // namespace flare::sim

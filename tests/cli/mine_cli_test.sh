@@ -112,13 +112,14 @@ grep -q "task stack_three_d0 adapter base: [01]/1 successes" "$out/reset_rollout
 # The same skill from the mined failures' exact states (the arm where the failure left it), and
 # with the arm moved home.
 "$flare" rollout --task stack_three_d0 --reset_skill cubeC --assets "$out/syn/assets" --from_failures "$out/syn/mined" \
-  --home_arm --model "$out/model" --adapter base --n 1 2> /dev/null | tee "$out/from_failures.txt"
-grep -Eq "starting from [1-9][0-9]* mined failure states, the arm moved home" "$out/from_failures.txt"
+  --home_arm --settle --model "$out/model" --adapter base --n 1 2> /dev/null | tee "$out/from_failures.txt"
+grep -Eq "starting from [1-9][0-9]* mined failure states, the arm moved home, settled with the arm held" "$out/from_failures.txt"
 grep -q "task stack_three_d0 adapter base: [01]/1 successes" "$out/from_failures.txt"
 
 # Bad input.
 set +e
 "$flare" rollout --task stack_three_d0 --model "$out/model" --home_arm --n 1 2> "$out/err5.txt"; rc5=$?
+"$flare" rollout --task stack_three_d0 --model "$out/model" --settle --n 1 2> "$out/err13.txt"; rc13=$?
 "$flare" rollout --task stack_three_d0 --model "$out/model" --from_failures "$out/nowhere" --n 1 2> "$out/err6.txt"; rc6=$?
 "$flare" rollout --task stack_three_d0 --reset_skill cubeC --model "$out/model" --n 1 2> "$out/err4.txt"; rc4=$?
 "$flare" mine --task stack_three_d0 --model "$out/model" --n 0 --out "$out/bad" 2> "$out/err1.txt"; rc1=$?
@@ -138,6 +139,7 @@ test "$rc2" -eq 1 && grep -q "adapter 'nope' is not loaded" "$out/err2.txt"
 test "$rc3" -ne 0 && grep -q "telepathy" "$out/err3.txt"
 test "$rc4" -ne 0 && grep -q -- "--reset_skill S and --assets DIR go together" "$out/err4.txt"
 test "$rc5" -ne 0 && grep -q -- "--home_arm needs --from_failures DIR" "$out/err5.txt"
+test "$rc13" -ne 0 && grep -q -- "--settle needs --from_failures DIR" "$out/err13.txt"
 test "$rc6" -ne 0 && grep -q "nowhere/failures.jsonl" "$out/err6.txt"
 test "$rc7" -eq 2 && grep -q -- "--image_size must be in \[16, 1024\] pixels, got 8" "$out/err7.txt"
 test "$rc8" -eq 2 && grep -q "nowhere is not a folder" "$out/err8.txt"
