@@ -78,8 +78,7 @@ absl::StatusOr<DemoStats> RecordResetDemos(const sim::TaskSpec& spec, const Demo
       if (auto st = env->SetFlatState(o.start_states[k]); !st.ok()) {
         return absl::InvalidArgumentError(absl::StrCat("start state ", k, ": ", st.message()));
       }
-      ASSIGN_OR_RETURN(int settled, sim::SettleWithArmHeld(*env));
-      (void)settled;
+      RETURN_IF_ERROR(sim::SettleWithArmHeld(*env).status());
     }
     ASSIGN_OR_RETURN(auto expert, sim::ScriptedExpert::Create(spec, seed));
     EpisodeRecorder recorder(*env, o.images);

@@ -63,8 +63,8 @@ struct DemoOptions {
 // Runs the skill's expert on failure scenes. `reset_spec` must be a reset skill's environment
 // (sim::MakeResetTaskSpec) with assets. Errors: INVALID_ARGUMENT for a task spec without a reset
 // skill or bad counts, or a start state of the wrong size; UNIMPLEMENTED for a skill without an
-// expert; the writer's errors
-// (ALREADY_EXISTS, NOT_FOUND); RESOURCE_EXHAUSTED when fewer than num_demos were written (no file).
+// expert; the writer's errors (ALREADY_EXISTS, NOT_FOUND); RESOURCE_EXHAUSTED when fewer than
+// num_demos were written (no file).
 absl::StatusOr<DemoStats> RecordResetDemos(const sim::TaskSpec& reset_spec, const DemoOptions& options);
 
 }  // namespace flare::reset

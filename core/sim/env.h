@@ -134,7 +134,7 @@ inline constexpr int kMaxSettleSteps = 60;
 // Holds the arm still with the gripper open and steps until no object moves (0.5 mm and 0.3
 // degrees in a step) or `max_steps` pass; returns the steps taken before the still one. Stage 3
 // settles a mined failure so, and a reset skill started from a mined state may be
-// (reset::DemoOptions::start_states, policy::RunnerOptions::settle_start).
+// (reset::DemoOptions::start_states, policy::RolloutOptions::settle_start).
 absl::StatusOr<int> SettleWithArmHeld(Env& env, int max_steps = kMaxSettleSteps);
 
 }  // namespace flare::sim

@@ -43,9 +43,9 @@ absl::StatusOr<SceneLayout> SampleFailureLayout(const TaskSpec& spec, const std:
 bool GroupPlacementValid(const std::vector<ObjectInfo>& objects, const FailureAsset& asset, const SceneLayout& layout);
 
 // Stage 3: the asset of `group` (anchor first) in the env's current state. Records the coffee
-// lid's hinge when the machine is a member, and where G stands in the world (X_WG_failure). FAILED_PRECONDITION when a member is in the gripper
-// or the anchor is not near the table (more than 0.25 m above it or off its edge): such a state
-// is not a resting failure. INVALID_ARGUMENT for an empty group or an unknown member.
+// lid's hinge when the machine is a member, and where G stands in the world (X_WG_failure).
+// FAILED_PRECONDITION when a member is in the gripper or the anchor is not near the table (more
+// than 0.25 m above it or off its edge): such a state is not a resting failure. INVALID_ARGUMENT for an empty group or an unknown member.
 absl::StatusOr<FailureAsset> ExtractFailureAsset(const Env& env, const std::string& skill,
                                                  const std::vector<std::string>& group,
                                                  const std::string& source_json = "{}");
