@@ -336,6 +336,13 @@ constexpr char kStandingPodAsset[] = R"({"flare_failure_asset": 1, "task_id": "c
   "anchor": "coffee_pod",
   "objects": [{"name": "coffee_pod", "p_GO_m": [0, 0, 0.0231], "q_GO_wxyz": [1, 0, 0, 0]}]})";
 
+// coffee_d0's pod skill environment with the one standing-pod asset above.
+absl::StatusOr<sim::TaskSpec> StandingPodResetSpec() {
+  auto standing = sim::ParseFailureAsset(kStandingPodAsset, "standing");
+  if (!standing.ok()) return standing.status();
+  return sim::MakeResetTaskSpec(Task("coffee_d0"), "coffee_pod", {*standing});
+}
+
 TEST(Placement, AStandingPodIsPlacedOutsideTheTasksRangeNearIt) {
   const sim::TaskSpec spec = Task("coffee_d0");
   const auto objects = sim::BuildModel(spec).objects;
@@ -610,10 +617,7 @@ TEST(ResetExpert, ATaskRangePodIsSetDownInTheTasksRange) {
 // A pod standing out of the task's range skips the stand-up stage: picked from the top, set down
 // in the range, the hand home; the skill's success needs the range (Env::ResetSkillSuccess).
 TEST(ResetExpert, APodStandingOutOfRangeIsCarriedBackWithoutStandingItUp) {
-  const sim::TaskSpec spec = Task("coffee_d0");
-  auto standing = sim::ParseFailureAsset(kStandingPodAsset, "standing");
-  ASSERT_TRUE(standing.ok());
-  auto reset_spec = sim::MakeResetTaskSpec(spec, "coffee_pod", {*standing});
+  auto reset_spec = StandingPodResetSpec();
   ASSERT_TRUE(reset_spec.ok()) << reset_spec.status();
   auto env = sim::Env::Create(*reset_spec);
   ASSERT_TRUE(env.ok()) << env.status();
@@ -640,7 +644,7 @@ TEST(ResetExpert, APodStandingOutOfRangeIsCarriedBackWithoutStandingItUp) {
   EXPECT_GE(successes, 3);
 }
 
-// A reset env with one standing-pod asset, and the exact state of its scene for `seed`.
+// The exact state of `reset_spec`'s scene for `seed`, and where its pod stands.
 std::vector<double> StandingPodSceneState(const sim::TaskSpec& reset_spec, uint64_t seed, Eigen::Vector3d* p_W_pod) {
   auto env = sim::Env::Create(reset_spec);
   EXPECT_TRUE(env.ok()) << env.status();
@@ -650,10 +654,7 @@ std::vector<double> StandingPodSceneState(const sim::TaskSpec& reset_spec, uint6
 }
 
 TEST(ResetDemos, StartFromTheGivenStatesNotNewScenes) {
-  const sim::TaskSpec spec = Task("coffee_d0");
-  auto standing = sim::ParseFailureAsset(kStandingPodAsset, "standing");
-  ASSERT_TRUE(standing.ok());
-  auto reset_spec = sim::MakeResetTaskSpec(spec, "coffee_pod", {*standing});
+  auto reset_spec = StandingPodResetSpec();
   ASSERT_TRUE(reset_spec.ok()) << reset_spec.status();
   Eigen::Vector3d p_W_start, p_W_seed0;
   const std::vector<double> start = StandingPodSceneState(*reset_spec, 41, &p_W_start);
@@ -680,11 +681,8 @@ TEST(ResetDemos, StartFromTheGivenStatesNotNewScenes) {
 }
 
 TEST(ResetDemos, AStartStateOfTheWrongSizeIsInvalid) {
-  const sim::TaskSpec spec = Task("coffee_d0");
-  auto standing = sim::ParseFailureAsset(kStandingPodAsset, "standing");
-  ASSERT_TRUE(standing.ok());
-  auto reset_spec = sim::MakeResetTaskSpec(spec, "coffee_pod", {*standing});
-  ASSERT_TRUE(reset_spec.ok());
+  auto reset_spec = StandingPodResetSpec();
+  ASSERT_TRUE(reset_spec.ok()) << reset_spec.status();
   reset::DemoOptions o;
   o.num_demos = 0;
   o.max_attempts = 1;
