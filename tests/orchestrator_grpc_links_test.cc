@@ -99,5 +99,24 @@ TEST(FarmSetupTest, OracleResetOnlyTakesTheBaseAdapterTheResetSkillsAndTheOracle
   EXPECT_NE(a.status().message().find("coffee_d0_noperturb"), std::string::npos) << a.status();
 }
 
+// A d1 task's reset skills: its own where it has them, else its d0 variant's for that object; its
+// task adapters stay its own.
+TEST(FarmSetupTest, AD1TaskTakesItsD0VariantsSkillForAnObjectWithoutOneOfItsOwn) {
+  const std::vector<std::string> ids = {"coffee_d1", "coffee_d0", "coffee_d0_reset_coffee_pod",
+                                        "coffee_d0_reset_coffee_machine_lid", "coffee_d1_reset_coffee_machine_lid"};
+  absl::StatusOr<MethodAdapters> a = AdaptersFor("coffee_d1", Method::kOracle, ids);
+  ASSERT_TRUE(a.ok()) << a.status();
+  EXPECT_EQ(a->task_adapter_id, "coffee_d1");
+  EXPECT_EQ(a->reset_adapter_ids, (std::map<std::string, std::string>{
+                                      {"coffee_pod", "coffee_d0_reset_coffee_pod"},
+                                      {"coffee_machine_lid", "coffee_d1_reset_coffee_machine_lid"}}));
+  // A d0 task never borrows, and the d1 task adapter is never the d0 one.
+  a = AdaptersFor("coffee_d0", Method::kOracle, {"coffee_d0", "coffee_d1_reset_coffee_pod"});
+  ASSERT_TRUE(a.ok()) << a.status();
+  EXPECT_TRUE(a->reset_adapter_ids.empty());
+  a = AdaptersFor("coffee_d1", Method::kOracle, {"coffee_d0", "coffee_d0_reset_coffee_pod"});
+  EXPECT_EQ(a.status().code(), absl::StatusCode::kInvalidArgument);
+}
+
 }  // namespace
 }  // namespace flare::orch

@@ -89,6 +89,14 @@ absl::StatusOr<MethodAdapters> AdaptersFor(const std::string& task_id, Method me
     for (const std::string& id : ids) {
       if (absl::StartsWith(id, prefix)) a.reset_adapter_ids[id.substr(prefix.size())] = id;
     }
+    // A reset skill is the object's, not the variant's: a d1 task takes its d0 variant's skill
+    // for an object it has none of its own for.
+    if (absl::EndsWith(task_id, "_d1")) {
+      const std::string d0_prefix = absl::StrCat(task_id.substr(0, task_id.size() - 3), "_d0_reset_");
+      for (const std::string& id : ids) {
+        if (absl::StartsWith(id, d0_prefix)) a.reset_adapter_ids.emplace(id.substr(d0_prefix.size()), id);
+      }
+    }
   }
   return a;
 }

@@ -36,7 +36,8 @@ absl::StatusOr<FarmSetup> MakeFarm(const FarmOptions& options);
 // Each method's adapters for `task`, by the naming convention of the shipped models:
 //   base, reset_only, oracle_reset_only -> <task>_base (or <task>_noperturb); retry, flare, oracle ->
 //   <task>_retry (or <task>);
-//   reset skills (monitored methods) -> every <task>_reset_<object>.
+//   reset skills (monitored methods) -> every <task>_reset_<object>; a <family>_d1 task also takes
+//   <family>_d0_reset_<object> for each object it has no skill of its own for.
 // INVALID_ARGUMENT naming the missing adapter.
 absl::StatusOr<MethodAdapters> AdaptersFor(const std::string& task_id, Method method,
                                            const std::vector<std::string>& adapter_ids);
