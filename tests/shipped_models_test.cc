@@ -49,15 +49,18 @@ int SuccessesOnFourSeeds(const std::string& set, const std::string& task, const 
 }
 
 // models/vla_lowdim, the default set (README, scripts/run.sh, docker-compose): a task adapter and a
-// base adapter for each of the three default tasks, and the three reset skills the closed loop uses
-// (since session 26 the pod's too, at twice the rank).
-TEST(ShippedModels, TheDefaultSetHasEveryDefaultTasksAdaptersAndThreeResetSkills) {
+// base adapter for each of the three default tasks and (since session 31) for stack_d1,
+// stack_three_d1, coffee_d1 and threading_d0, and the three reset skills the closed loop uses
+// (since session 26 the pod's too, at twice the rank; the d1 tasks borrow their d0 variant's).
+TEST(ShippedModels, TheDefaultSetHasSevenTasksAdaptersAndThreeResetSkills) {
   auto policy = LoadShipped("vla_lowdim");
   ASSERT_NE(policy, nullptr);
   const auto list = policy->ListAdapters();
-  ASSERT_EQ(list.size(), 9u);
+  ASSERT_EQ(list.size(), 17u);
   for (const char* id : {"stack_d0", "stack_d0_noperturb", "stack_three_d0", "stack_three_d0_noperturb", "coffee_d0",
-                         "coffee_d0_noperturb"}) {
+                         "coffee_d0_noperturb", "stack_d1", "stack_d1_noperturb", "stack_three_d1",
+                         "stack_three_d1_noperturb", "coffee_d1", "coffee_d1_noperturb", "threading_d0",
+                         "threading_d0_noperturb"}) {
     const AdapterInfo* a = Find(list, id);
     ASSERT_NE(a, nullptr) << id;
     EXPECT_EQ(a->reset_object, "") << id;
