@@ -4,7 +4,8 @@
 # augmented data, as the shipped adapters are trained), its 10 source demos, 500 retry demos
 # (perturbation & bridging, the family's shipped recipe) and 500 base demos (the same generator
 # without perturbation), a retry adapter and a base adapter `<task>_noperturb` (6000 x 256, rank
-# 16, one thread each) on the shipped backbone, which never saw these tasks, and `flare eval` of
+# 16, one thread each; coffee_d1's at rank 32 and 12000 steps, which lifted it from 3.5 / 8.0 to
+# 10.5 / 13.5) on the shipped backbone, which never saw these tasks, and `flare eval` of
 # base and retry at 200 trials. Two queues, one core each: the first makes the source and retry
 # demos, the retry adapter and its evaluation; the second the expert and base demos, the base
 # adapter and its evaluation. Then FLARE with the oracle on every task given whose reset skills
@@ -21,7 +22,8 @@
 # exist under OUT_DIR are kept, so a stopped run resumes. Session 31 ran these commands for the
 # three d1 tasks into out/s31 (on this 2-core machine 54 min for the data, adapters and base and
 # retry rows, then 3 min for the oracle row and 5.5 min for the pushes), then for threading_d0
-# (16.5 min, then 2 min for its pushes); the eight adapters are the shipped ones. Smoke run
+# (16.5 min, then 2 min for its pushes), then coffee_d1's two adapters again at rank 32 (20 min
+# each, side by side); the eight adapters are the shipped ones. Smoke run
 # (15 s): `TASKS=stack_d1 N=3 STEPS=5 TRIALS=2 scripts/full_size_tasks.sh /tmp/fst`.
 set -uo pipefail
 cd "$(dirname "$0")/.."
@@ -60,6 +62,9 @@ retry_recipe() {  # the family's shipped retry recipe (docs/results.md, "Models"
   esac
 }
 base_recipe() { case $1 in coffee* | three_piece*) echo "--held-object-tracking" ;; *) echo "" ;; esac; }
+adapter_recipe() {  # coffee_d1's adapters at rank 32 and twice the steps (later flags win)
+  case $1 in coffee_d1*) echo "--rank 32 --steps $((2 * STEPS))" ;; *) echo "" ;; esac
+}
 adapter() {  # NAME DATA
   local name=$1 data=$2
   if [ -e "$M/adapters/$name/adapter_model.safetensors" ]; then echo "== kept adapter $name"; return 0; fi
@@ -67,7 +72,7 @@ adapter() {  # NAME DATA
   s=$(date +%s)
   echo "== $(date +%T) adapter $name"
   "$F" train --data "$data" --backbone "$M" --adapter "$name" --out "$M/adapters/$name" --steps "$STEPS" --batch 256 \
-    --lr 1e-3 --lr_schedule cosine --rank 16 --threads 1 > "$O/log/$name.train.log" 2>&1 ||
+    --lr 1e-3 --lr_schedule cosine --rank 16 --threads 1 $(adapter_recipe "$name") > "$O/log/$name.train.log" 2>&1 ||
     { echo "== FAILED adapter $name"; return 1; }
   rm -rf "$M/adapters/$name/checkpoint"
   echo "== $(date +%T) adapter $name in $(( $(date +%s) - s )) s"

@@ -11,6 +11,7 @@
 #include <fstream>
 #include <sstream>
 
+#include "absl/strings/match.h"
 #include "core/common/paths.h"
 #include "core/policy/policy.h"
 #include "core/policy/runner.h"
@@ -64,7 +65,7 @@ TEST(ShippedModels, TheDefaultSetHasSevenTasksAdaptersAndThreeResetSkills) {
     const AdapterInfo* a = Find(list, id);
     ASSERT_NE(a, nullptr) << id;
     EXPECT_EQ(a->reset_object, "") << id;
-    EXPECT_EQ(a->rank, 16) << id;
+    EXPECT_EQ(a->rank, absl::StartsWith(id, "coffee_d1") ? 32 : 16) << id;  // coffee_d1's at twice the rank
   }
   const AdapterInfo* cube = Find(list, "stack_three_d0_reset_cubeC");
   const AdapterInfo* lid = Find(list, "coffee_d0_reset_coffee_machine_lid");
