@@ -49,11 +49,18 @@ mk() {  # FILE COMMAND...: runs COMMAND ... --out FILE.tmp.hdf5, then renames it
   local s
   s=$(date +%s)
   echo "== $(date +%T) making $file"
-  "$F" "$@" --out "$file.tmp.hdf5" --overwrite > "$file.log" 2>&1 || { echo "== FAILED $file (see $file.log)"; return 1; }
+  rm -f "$file.failed"
+  "$F" "$@" --out "$file.tmp.hdf5" --overwrite > "$file.log" 2>&1 ||
+    { echo "== FAILED $file (see $file.log)"; touch "$file.failed"; return 1; }
   mv "$file.tmp.hdf5" "$file"
   echo "== $(date +%T) $file in $(( $(date +%s) - s )) s: $(grep -a "written to" "$file.log" | tail -n 1)"
 }
-wait_for() { while [ ! -e "$1" ]; do sleep 5; done; }
+wait_for() {  # FILE: the other queue's file; fails once that queue failed to make it
+  while [ ! -e "$1" ]; do
+    [ -e "$1.failed" ] && { echo "== $(date +%T) not waiting: $1 failed"; return 1; }
+    sleep 5
+  done
+}
 retry_recipe() {  # the family's shipped retry recipe (docs/results.md, "Models")
   case $1 in
     stack_three*) echo "--perturb-prob 0.5 --push-prob 0.5" ;;
@@ -110,6 +117,10 @@ queue_a > "$O/log/queue_a.log" 2>&1 &
 queue_b > "$O/log/queue_b.log" 2>&1 &
 wait
 grep -h "^== " "$O/log/queue_a.log" "$O/log/queue_b.log"
+if grep -q "^== FAILED" "$O/log/queue_a.log" "$O/log/queue_b.log"; then
+  echo "full_size_tasks: a step failed (above); the oracle and push rows are not run" >&2
+  exit 1
+fi
 
 # The oracle, where every reset skill of the task has an adapter (a d1 task borrows its d0
 # variant's: `flare eval` takes <family>_d0_reset_<object> when <task>_reset_<object> is missing),
